@@ -1,0 +1,75 @@
+"""kdrc — kernel distributionally robust control.
+
+Learn a transition law from recorded transitions as a kernel conditional mean
+embedding, surround it with an MMD ambiguity set and run distributionally
+robust dynamic programming for safety, reach-avoid and cost problems.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .ambiguity import MMDBall, Nominal
+from .data import Transitions
+from .dp import DPResult, solve
+from .embedding import ConditionalMeanEmbedding, mean_embedding, mmd
+from .errors import (
+    ConfigError,
+    DataError,
+    InputError,
+    KdrcError,
+    NotFittedError,
+    NumericalError,
+    ResultError,
+    ShapeError,
+)
+from .kernels import (
+    CubicSpline,
+    Delta,
+    Gaussian,
+    Laplacian,
+    Matern32,
+    Matern52,
+    StateActionKernel,
+)
+from .problems import Box, CostProblem, Predicate, QuadraticCost, ReachAvoidProblem, SafetyProblem
+from .rkhs import RKHSNorm
+from .systems import TCL, AdditiveNoiseSystem, authors_tcl_noise, sample_transitions
+
+__all__ = [
+    "TCL",
+    "AdditiveNoiseSystem",
+    "Box",
+    "ConditionalMeanEmbedding",
+    "ConfigError",
+    "CostProblem",
+    "CubicSpline",
+    "DPResult",
+    "DataError",
+    "Delta",
+    "Gaussian",
+    "InputError",
+    "KdrcError",
+    "Laplacian",
+    "MMDBall",
+    "Matern32",
+    "Matern52",
+    "Nominal",
+    "NotFittedError",
+    "NumericalError",
+    "Predicate",
+    "QuadraticCost",
+    "RKHSNorm",
+    "ReachAvoidProblem",
+    "ResultError",
+    "SafetyProblem",
+    "ShapeError",
+    "StateActionKernel",
+    "Transitions",
+    "__version__",
+    "authors_tcl_noise",
+    "mean_embedding",
+    "mmd",
+    "sample_transitions",
+    "solve",
+]

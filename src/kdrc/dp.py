@@ -1,0 +1,321 @@
+"""Robust dynamic programming over the CME ambiguity sets (mesh-free).
+
+The recursion only needs the value function at the data's next states
+``x_i^+`` (that is where the CME integrates), so values are computed at those
+m points and, alongside, at any output points (a grid).  The query Gram matrix
+and the embedding's Cholesky factor are computed once and reused across all
+stages and radii; all radii run in one pass (one column each).
+
+Conventions: ``horizon = N`` transitions; stage 0 is the initial stage; the
+value at stage N is the terminal value; decisions are taken at stages
+0..N-1.  Safety: ``v_N = 1_S``, ``v_k = 1_S · max_a inf_P E_P[v_{k+1}]``
+(clipped to [0, 1]).  Reach-avoid: ``v_N = 1_T``,
+``v_k = 1_T + 1_{S∖T} · max_a inf_P E_P[v_{k+1}]``.  Cost:
+``v_N = g``, ``v_k = min_a c(x, a) + sup_P E_P[v_{k+1}]``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+
+import numpy as np
+
+from . import __version__
+from ._validation import as_matrix
+from .ambiguity import AmbiguitySet, BoundAmbiguity, Nominal
+from .embedding import ConditionalMeanEmbedding
+from .errors import InputError, NotFittedError, ShapeError
+from .kernels import row_blocks
+from .problems import CostProblem, Problem, ReachAvoidProblem, SafetyProblem
+
+#: Largest query Gram matrix kept in memory across stages (bytes); larger
+#: query sets are evaluated block by block at every stage instead.
+DEFAULT_CACHE_BYTES = 1536 * 2**20
+
+
+@dataclass(frozen=True, eq=False)
+class StageTerms:
+    """What a Bellman step needs about its query states besides the values."""
+
+    inside: np.ndarray | None = None  # safe-set membership (n,)
+    target: np.ndarray | None = None  # target membership (n,) for reach-avoid
+    stage_cost: np.ndarray | None = None  # (n, M) for cost problems
+
+
+def stage_terms(problem: Problem, states: np.ndarray) -> StageTerms:
+    """Evaluate safe set, target and stage costs at ``states``."""
+    if isinstance(problem, CostProblem):
+        cost = np.stack([problem.stage(states, a) for a in problem.actions], axis=1)
+        return StageTerms(stage_cost=cost)
+    inside = problem.safe_set.contains(states)
+    target = problem.target.contains(states) if isinstance(problem, ReachAvoidProblem) else None
+    return StageTerms(inside=inside, target=target)
+
+
+def terminal_values(problem: Problem, states: np.ndarray, terms: StageTerms) -> np.ndarray:
+    """``v_N`` at ``states`` (n,)."""
+    if isinstance(problem, CostProblem):
+        return problem.terminal(states)
+    if isinstance(problem, ReachAvoidProblem):
+        return terms.target.astype(float)
+    return terms.inside.astype(float)
+
+
+def bellman_step(
+    problem: Problem,
+    bound: BoundAmbiguity,
+    v_next: np.ndarray,
+    gram: np.ndarray,
+    actions: np.ndarray,
+    terms: StageTerms,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One robust Bellman step at a batch of query states.
+
+    Parameters
+    ----------
+    v_next : (m, R) array
+        Next-stage values at the data's next states, one column per radius.
+    gram : (n, m) array
+        ``cme.query_gram(query states)``.
+
+    Returns
+    -------
+    values : (n, R) array
+    policy : (n, R) int array, index into ``actions``
+    """
+    if isinstance(problem, CostProblem):
+        q = problem_sense = "sup"
+        W = bound.worst_case(v_next, gram, actions, problem_sense)
+        W = terms.stage_cost[:, :, None] + W
+        idx = np.argmin(W, axis=1)
+        del q
+        return np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :], idx
+    W = np.clip(bound.worst_case(v_next, gram, actions, "inf"), 0.0, 1.0)
+    idx = np.argmax(W, axis=1)
+    best = np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :]
+    if isinstance(problem, ReachAvoidProblem):
+        go_on = (terms.inside & ~terms.target)[:, None]
+        return np.where(terms.target[:, None], 1.0, np.where(go_on, best, 0.0)), idx
+    return np.where(terms.inside[:, None], best, 0.0), idx
+
+
+def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding) -> None:
+    if getattr(cme, "_factor", None) is None:
+        raise NotFittedError("the embedding is not fitted: call cme.fit(transitions) first")
+    tr = cme.transitions_
+    if problem.action_array.shape[1] != tr.action_dim:
+        raise ShapeError(
+            f"problem actions have dimension {problem.action_array.shape[1]}, the data's actions "
+            f"have dimension {tr.action_dim}"
+        )
+    for name in ("safe_set", "target"):
+        s = getattr(problem, name, None)
+        if s is not None and s.dim != tr.state_dim:
+            raise ShapeError(
+                f"the {name} has dimension {s.dim}, the data's states have dimension {tr.state_dim}"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class DPResult:
+    """Values and policy of a robust DP, at the data's next states and output points.
+
+    Attributes
+    ----------
+    problem, ambiguity, cme
+        What was solved (specifications and the fitted embedding).
+    radii : tuple of float
+    sample_values : (N + 1, m, R) array
+        Values at the data's next states for each stage and radius.
+    points : (G, d) array
+        Output points (may be empty).
+    values : (R, N + 1, G) array
+        Values at the output points.
+    policy_index : (R, N, G) int array
+        Index into ``problem.actions`` of the policy at the output points.
+    """
+
+    problem: Problem
+    ambiguity: AmbiguitySet
+    cme: ConditionalMeanEmbedding
+    radii: tuple[float, ...]
+    sample_values: np.ndarray
+    points: np.ndarray
+    values: np.ndarray
+    policy_index: np.ndarray
+    bound: BoundAmbiguity
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def horizon(self) -> int:
+        return self.problem.horizon
+
+    def _radius_index(self, radius: float | None, index: int | None) -> int:
+        if index is not None:
+            if not 0 <= index < len(self.radii):
+                raise InputError(f"radius index {index} out of range 0..{len(self.radii) - 1}")
+            return index
+        if radius is None:
+            return 0
+        hits = [i for i, r in enumerate(self.radii) if np.isclose(r, radius)]
+        if not hits:
+            raise InputError(f"radius {radius} was not solved; solved radii: {list(self.radii)}")
+        return hits[0]
+
+    def _step_at(self, stage: int, states) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        N = self.horizon
+        if isinstance(stage, bool) or int(stage) != stage or not 0 <= stage <= N:
+            raise InputError(f"stage must be an integer in 0..{N}, got {stage!r}")
+        X = as_matrix(states, "states", self.cme.transitions_.state_dim)
+        terms = stage_terms(self.problem, X)
+        if stage == N:
+            v = terminal_values(self.problem, X, terms)
+            return (
+                X,
+                np.repeat(v[:, None], len(self.radii), 1),
+                np.zeros((X.shape[0], len(self.radii)), int),
+            )
+        gram = self.cme.query_gram(X)
+        vals, idx = bellman_step(
+            self.problem,
+            self.bound,
+            self.sample_values[stage + 1],
+            gram,
+            self.problem.action_array,
+            terms,
+        )
+        return X, vals, idx
+
+    def value(self, states, stage: int = 0, *, radius: float | None = None) -> np.ndarray:
+        """Value at ``states`` and ``stage``: (n, R), or (n,) for one ``radius``."""
+        _, vals, _ = self._step_at(stage, states)
+        return vals if radius is None else vals[:, self._radius_index(radius, None)]
+
+    def policy(
+        self, stage: int, states, *, radius: float | None = None, radius_index: int | None = None
+    ) -> np.ndarray:
+        """Actions of the Markov deterministic policy at ``stage`` (0..N-1): (n, p)."""
+        if not 0 <= int(stage) < self.horizon:
+            raise InputError(f"policy stage must be in 0..{self.horizon - 1}, got {stage!r}")
+        _, _, idx = self._step_at(stage, states)
+        return self.problem.action_array[idx[:, self._radius_index(radius, radius_index)]]
+
+    # -- persistence and figures (implemented in kdrc.results and kdrc.plots)
+    def save(self, directory, *, force: bool = False, **kwargs):
+        """Write this result to ``directory`` atomically (see :func:`kdrc.results.save_result`)."""
+        from .results import save_result
+
+        return save_result(self, directory, force=force, **kwargs)
+
+    def plot(self, ax=None, **kwargs):
+        """Value function at the output points, one curve per radius (see :mod:`kdrc.plots`)."""
+        from .plots import plot_values
+
+        return plot_values(self, ax=ax, **kwargs)
+
+    def plot_policy(self, ax=None, **kwargs):
+        """Policy at the output points over stages (see :mod:`kdrc.plots`)."""
+        from .plots import plot_policy
+
+        return plot_policy(self, ax=ax, **kwargs)
+
+    def __eq__(self, other: object) -> bool:
+        from .results import results_equal
+
+        return isinstance(other, DPResult) and results_equal(self, other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def policy_fn(self, radius: float | None = None) -> Callable[[int, np.ndarray], np.ndarray]:
+        """The policy as a callable ``(stage, states) -> actions`` (for rollouts)."""
+        r = self._radius_index(radius, None)
+        return lambda stage, states: self.policy(stage, states, radius_index=r)
+
+
+def solve(
+    problem: Problem,
+    cme: ConditionalMeanEmbedding,
+    ambiguity: AmbiguitySet | None = None,
+    *,
+    points=None,
+    progress: Callable[[int, int], None] | None = None,
+    max_cache_bytes: int = DEFAULT_CACHE_BYTES,
+) -> DPResult:
+    """Robust value iteration for a safety, reach-avoid or cost problem.
+
+    Parameters
+    ----------
+    problem : SafetyProblem, ReachAvoidProblem or CostProblem
+    cme : ConditionalMeanEmbedding
+        A fitted embedding.
+    ambiguity : AmbiguitySet, optional
+        Default :class:`~kdrc.ambiguity.Nominal`.
+    points : (G, d) array, optional
+        Output points where values and policy are reported (e.g. a grid).
+    progress : callable, optional
+        Called as ``progress(stages_done, horizon)`` after each stage.
+    max_cache_bytes : int
+        The query Gram matrix (m + G rows, m columns) is kept across stages when
+        it fits; otherwise it is rebuilt block by block at every stage.
+
+    Returns
+    -------
+    DPResult
+    """
+    t0 = time.perf_counter()
+    if not isinstance(problem, SafetyProblem | ReachAvoidProblem | CostProblem):
+        raise InputError(f"unknown problem type {type(problem).__name__}")
+    _check_compatible(problem, cme)
+    ambiguity = ambiguity or Nominal()
+    bound = ambiguity.bind(cme)
+    tr = cme.transitions_
+    m, N, R = tr.m, problem.horizon, len(bound.radii)
+    P = np.empty((0, tr.state_dim)) if points is None else as_matrix(points, "points", tr.state_dim)
+    Q = np.vstack([tr.next_states, P])
+    n = Q.shape[0]
+    actions = problem.action_array
+    terms_all = stage_terms(problem, Q)
+
+    cache = cme.query_gram(Q) if n * m * 8 <= max_cache_bytes else None
+    blocks = (
+        [slice(0, n)]
+        if cache is not None
+        else list(row_blocks(n, m, max(2**26, max_cache_bytes // 4)))
+    )
+
+    def sub(t: StageTerms, sl: slice) -> StageTerms:
+        return StageTerms(
+            *(None if a is None else a[sl] for a in (t.inside, t.target, t.stage_cost))
+        )
+
+    V = np.empty((N + 1, n, R))
+    pol = np.empty((N, n, R), dtype=np.int64)
+    V[N] = terminal_values(problem, Q, terms_all)[:, None]
+    for k in range(N - 1, -1, -1):
+        v_next = V[k + 1, :m]
+        for sl in blocks:
+            gram = cache if cache is not None else cme.query_gram(Q[sl])
+            V[k, sl], pol[k, sl] = bellman_step(
+                problem, bound, v_next, gram, actions, sub(terms_all, sl)
+            )
+        if progress is not None:
+            progress(N - k, N)
+    return DPResult(
+        problem=problem,
+        ambiguity=ambiguity,
+        cme=cme,
+        radii=tuple(bound.radii),
+        sample_values=V[:, :m].copy(),
+        points=P,
+        values=np.ascontiguousarray(V[:, m:].transpose(2, 0, 1)),
+        policy_index=np.ascontiguousarray(pol[:, m:].transpose(2, 0, 1)),
+        bound=bound,
+        metadata={
+            "kdrc_version": __version__,
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            "solve_seconds": round(time.perf_counter() - t0, 6),
+        },
+    )

@@ -1,0 +1,39 @@
+"""Typed exceptions raised by kdrc.
+
+Every error kdrc raises on bad input derives from :class:`KdrcError`, so a
+caller (and the command-line tool) can catch one family and print one line.
+"""
+
+from __future__ import annotations
+
+
+class KdrcError(Exception):
+    """Base class of every error kdrc raises deliberately."""
+
+
+class InputError(KdrcError, ValueError):
+    """An array, parameter or specification is invalid (NaN, wrong shape, out of range)."""
+
+
+class ShapeError(InputError):
+    """Arrays have inconsistent numbers of rows or columns."""
+
+
+class ConfigError(KdrcError, ValueError):
+    """A problem file or configuration is invalid (unknown key, wrong type, bad value)."""
+
+
+class DataError(KdrcError, ValueError):
+    """A data file cannot be read or holds invalid values."""
+
+
+class NumericalError(KdrcError, ArithmeticError):
+    """A numerical step failed (e.g. a Cholesky factorisation of a non-SPD matrix)."""
+
+
+class ResultError(KdrcError):
+    """A result directory is missing, incomplete, or would overwrite user files."""
+
+
+class NotFittedError(KdrcError, AttributeError):
+    """An estimator was used before ``fit``."""
