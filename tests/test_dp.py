@@ -62,7 +62,10 @@ def test_default_settings_meet_accuracy_target_at_m7000(case_sd04):
     assert err.mean() <= 0.02
     # the paper's settings run too, and are far less accurate
     paper = ConditionalMeanEmbedding(
-        StateActionKernel(Gaussian(100.0), CubicSpline(), "sum"), 200.0, bandwidth=None, normalize=False
+        StateActionKernel(Gaussian(100.0), CubicSpline(), "sum"),
+        200.0,
+        bandwidth=None,
+        normalize=False,
     ).fit(tr)
     perr = np.abs(solve(problem, paper, Nominal(), points=GRID).values[0, 0] - truth.value(GRID))
     assert perr[IN_S].mean() > 3 * err.mean()
@@ -151,7 +154,9 @@ def test_policy_and_value_methods_reproduce_grid_results(fitted_sd05):
     for stage in range(5):
         for r in range(2):
             a = res.policy(stage, GRID, radius_index=r)
-            np.testing.assert_array_equal(a[:, 0], res.problem.action_array[res.policy_index[r, stage], 0])
+            np.testing.assert_array_equal(
+                a[:, 0], res.problem.action_array[res.policy_index[r, stage], 0]
+            )
         np.testing.assert_allclose(res.value(GRID, stage), res.values[:, stage].T, atol=1e-12)
     np.testing.assert_array_equal(res.value(GRID, 5, radius=0.01), IN_S.astype(float))
 

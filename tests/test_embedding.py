@@ -65,6 +65,8 @@ def test_weights_match_a_direct_dense_solve(combine, normalize):
     k = StateActionKernel(Gaussian(20.0), action, combine)
     cme = ConditionalMeanEmbedding(k, regularization=0.5, bandwidth=None, normalize=normalize)
     cme.fit(tr)
+    if combine == "product":  # held internally in action order; public order unchanged
+        assert cme.order_ is not None and np.all(np.diff(tr.actions[cme.order_, 0]) >= 0)
     K = k.matrix(tr.states, tr.actions, tr.states, tr.actions)
     q = np.array([[19.5], [20.7]])
     acts = np.array([[0.0], [1.0]])

@@ -62,7 +62,7 @@ def _check(values: np.ndarray, gram: np.ndarray, R: int) -> np.ndarray:
     V = np.asarray(values, dtype=float)
     if V.ndim != 2 or V.shape[1] != R:
         raise ShapeError(f"values must have shape (m, {R}), got {V.shape}")
-    if gram.shape[1] != V.shape[0]:
+    if gram.shape[1] != V.shape[0]:  # gram: array or QueryGram
         raise ShapeError(f"gram has {gram.shape[1]} columns, values {V.shape[0]} rows")
     return V
 

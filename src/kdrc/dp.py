@@ -26,7 +26,7 @@ import numpy as np
 from . import __version__
 from ._validation import as_matrix
 from .ambiguity import AmbiguitySet, BoundAmbiguity, Nominal
-from .embedding import ConditionalMeanEmbedding
+from .embedding import ConditionalMeanEmbedding, QueryGram
 from .errors import InputError, NotFittedError, ShapeError
 from .kernels import row_blocks
 from .problems import CostProblem, Problem, ReachAvoidProblem, SafetyProblem
@@ -68,7 +68,7 @@ def bellman_step(
     problem: Problem,
     bound: BoundAmbiguity,
     v_next: np.ndarray,
-    gram: np.ndarray,
+    gram: QueryGram | np.ndarray,
     actions: np.ndarray,
     terms: StageTerms,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -78,8 +78,8 @@ def bellman_step(
     ----------
     v_next : (m, R) array
         Next-stage values at the data's next states, one column per radius.
-    gram : (n, m) array
-        ``cme.query_gram(query states)``.
+    gram : QueryGram or (n, m) array
+        ``cme.query_gram(query states)``, wrapped to be reused across stages.
 
     Returns
     -------
@@ -87,11 +87,8 @@ def bellman_step(
     policy : (n, R) int array, index into ``actions``
     """
     if isinstance(problem, CostProblem):
-        q = problem_sense = "sup"
-        W = bound.worst_case(v_next, gram, actions, problem_sense)
-        W = terms.stage_cost[:, :, None] + W
+        W = terms.stage_cost[:, :, None] + bound.worst_case(v_next, gram, actions, "sup")
         idx = np.argmin(W, axis=1)
-        del q
         return np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :], idx
     W = np.clip(bound.worst_case(v_next, gram, actions, "inf"), 0.0, 1.0)
     idx = np.argmax(W, axis=1)
@@ -279,7 +276,7 @@ def solve(
     actions = problem.action_array
     terms_all = stage_terms(problem, Q)
 
-    cache = cme.query_gram(Q) if n * m * 8 <= max_cache_bytes else None
+    cache = QueryGram(cme.query_gram(Q)) if n * m * 8 <= max_cache_bytes else None
     blocks = (
         [slice(0, n)]
         if cache is not None
@@ -297,7 +294,7 @@ def solve(
     for k in range(N - 1, -1, -1):
         v_next = V[k + 1, :m]
         for sl in blocks:
-            gram = cache if cache is not None else cme.query_gram(Q[sl])
+            gram = cache if cache is not None else QueryGram(cme.query_gram(Q[sl]))
             V[k, sl], pol[k, sl] = bellman_step(
                 problem, bound, v_next, gram, actions, sub(terms_all, sl)
             )

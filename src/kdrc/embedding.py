@@ -14,16 +14,16 @@ the factor is reused for every query, stage and radius.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-import scipy.linalg as sla
 
 from ._validation import as_matrix, positive
 from .data import Transitions
-from .errors import InputError, NotFittedError, NumericalError, ShapeError
+from .errors import InputError, NotFittedError, ShapeError
 from .kernels import (
     DEFAULT_BLOCK_BYTES,
     Delta,
@@ -32,6 +32,7 @@ from .kernels import (
     StateActionKernel,
     row_blocks,
 )
+from .lowrank import DenseSolver, LowRankSolver, PairKernel, factorize_kernel
 
 Convention = Literal["unscaled", "paper"]
 
@@ -88,18 +89,6 @@ def mmd(kernel: Kernel, X, Y, *, unbiased: bool = False) -> float:
 # ------------------------------------------------------------------- factorising
 
 
-@dataclass(frozen=True, eq=False)
-class CholeskyFactor:
-    """Cholesky factor of ``G + (lam + jitter) I``, reused for every solve."""
-
-    factor: tuple[np.ndarray, bool]
-    lam: float
-    jitter: float
-
-    def solve(self, B: np.ndarray) -> np.ndarray:
-        return sla.cho_solve(self.factor, B, check_finite=False)
-
-
 def action_groups(kernel: StateActionKernel, A: np.ndarray) -> list[np.ndarray] | None:
     """Index groups on which ``K_Y`` is block diagonal, or None.
 
@@ -119,8 +108,8 @@ def action_groups(kernel: StateActionKernel, A: np.ndarray) -> list[np.ndarray] 
 class BlockCholesky:
     """Cholesky factors of a (possibly block-diagonal) ``K + λ I``."""
 
-    groups: tuple[np.ndarray, ...] | None
-    factors: tuple[CholeskyFactor, ...]
+    groups: tuple[slice, ...] | None
+    factors: tuple[LowRankSolver | DenseSolver, ...]
 
     @property
     def jitter(self) -> float:
@@ -133,31 +122,6 @@ class BlockCholesky:
         for g, f in zip(self.groups, self.factors, strict=True):
             out[g] = f.solve(B[g])
         return out
-
-
-def factorize_built(build, lam: float, *, max_tries: int = 4, what: str = "Gram") -> CholeskyFactor:
-    """Build a Gram matrix with ``build()`` and factorise ``G + lam I``, retrying with jitter.
-
-    ``build`` is called again for each retry, since a failed factorisation
-    leaves the matrix partially overwritten.
-    """
-    jitter = 0.0
-    for attempt in range(max_tries + 1):
-        G = build()
-        diag = np.einsum("ii->i", G)
-        scale = float(np.mean(diag)) if diag.size else 1.0
-        diag += lam + jitter
-        try:
-            c = sla.cho_factor(G, lower=True, overwrite_a=True, check_finite=False)
-            return CholeskyFactor(c, lam, jitter)
-        except np.linalg.LinAlgError:
-            jitter = 1e-10 * scale if jitter == 0.0 else 10.0 * jitter
-            if attempt == max_tries:
-                break
-    raise NumericalError(
-        f"Cholesky factorisation of the {what} + {lam:g} I failed even with jitter {jitter:g}; "
-        "increase the regularisation"
-    )
 
 
 def _pair_gram(kernel: StateActionKernel, X, A, max_bytes: int = DEFAULT_BLOCK_BYTES) -> np.ndarray:
@@ -370,6 +334,14 @@ class ConditionalMeanEmbedding:
         λ in the named convention.
     selection_ : Selection or None
     jitter_ : float
+    rank_ : int or None
+        Numerical rank of ``K_Y`` when the low-rank factorisation was used
+        (exact to a relative 1e-8, see :mod:`kdrc.lowrank`), None if dense.
+    order_ : ndarray or None
+        For product kernels with a delta action kernel the data are held
+        internally ordered by action, ``transitions_.subset(order_)``, so each
+        block of ``K_Y`` is a contiguous slice.  Every public input and output
+        (values, weights) stays in the order of ``transitions_``.
     """
 
     kernel: StateActionKernel | None = None
@@ -432,26 +404,38 @@ class ConditionalMeanEmbedding:
         self.kernel_ = kernel
         self.lambda_eff_ = float(lam_eff)
         self.regularization_ = lam_eff / m if self.convention == "paper" else lam_eff
+        groups = action_groups(kernel, transitions.actions)
+        self.order_ = None
+        if groups is not None:
+            # order the data by action so that each block is a contiguous slice
+            order = np.concatenate(groups)
+            if np.any(order != np.arange(m)):
+                self.order_ = order
+            sizes = np.cumsum([0] + [len(g) for g in groups])
+            groups = [slice(int(a), int(b)) for a, b in itertools.pairwise(sizes)]
         self.transitions_ = transitions
         X, A = transitions.states, transitions.actions
-        groups = action_groups(kernel, A)
-        if groups is None:
-            factors = (
-                factorize_built(
-                    lambda: _pair_gram(kernel, X, A), lam_eff, what="state-action Gram"
-                ),
+        if self.order_ is not None:
+            X, A = X[self.order_], A[self.order_]
+        self._X = X
+        if groups is not None:
+            self._group_actions = np.stack([A[g.start] for g in groups])
+        pk = PairKernel(kernel, X.shape[1])
+        Z = np.hstack([X, A])
+        factors = tuple(
+            factorize_kernel(
+                pk,
+                Z[ix],
+                lam_eff,
+                lambda ix=ix: _pair_gram(kernel, X[ix], A[ix]),
+                what="state-action Gram",
             )
-        else:
-            factors = tuple(
-                factorize_built(
-                    lambda ix=ix: _pair_gram(kernel, X[ix], A[ix]),
-                    lam_eff,
-                    what="state-action Gram block",
-                )
-                for ix in groups
-            )
+            for ix in (groups or [slice(None)])
+        )
         self._factor = BlockCholesky(None if groups is None else tuple(groups), factors)
         self.jitter_ = self._factor.jitter
+        ranks = [f.rank for f in factors]
+        self.rank_ = None if None in ranks else int(sum(ranks))
         self._ones_alpha = self._factor.solve(np.ones(m)) if self.normalize else None
         return self
 
@@ -475,32 +459,34 @@ class ConditionalMeanEmbedding:
         """
         self._check_fitted()
         Q = as_matrix(states, "states", self.transitions_.state_dim)
-        return state_gram(self.kernel_.state, Q, self.transitions_.states, max_bytes)
-
-    def _action_rows(self, actions) -> np.ndarray:
-        Aq = as_matrix(actions, "actions", self.transitions_.action_dim)
-        if Aq.shape[0] == 0:
-            raise InputError("empty action set")
-        return self.kernel_.action.matrix(Aq, self.transitions_.actions)  # (M, m)
+        return state_gram(self.kernel_.state, Q, self._X, max_bytes)
 
     def solve(self, values: np.ndarray) -> np.ndarray:
-        """``(K_Y + λ_eff I)^{-1} values`` with the stored factor."""
+        """``(K_Y + λ_eff I)^{-1} values`` with the stored factor (internal data order)."""
         self._check_fitted()
         return self._factor.solve(values)
 
+    def _internal(self, V: np.ndarray) -> np.ndarray:
+        return V if self.order_ is None else V[self.order_]
+
     def expect(
-        self, values, states=None, actions=None, *, gram: np.ndarray | None = None
+        self, values, states=None, actions=None, *, gram: np.ndarray | QueryGram | None = None
     ) -> np.ndarray:
         """Estimated conditional expectations ``Σ_i β_i(x, a) f(x_i^+)``.
 
         Parameters
         ----------
         values : (m,) or (m, R) array
-            ``f`` at the data's next states (one column per function).
+            ``f`` at the data's next states, in the order of ``transitions_``
+            (one column per function).
         states : (n, d) array, optional
-            Query states (or give ``gram = query_gram(states)``).
+            Query states (or give ``gram``).
         actions : (M, p) array
             Query actions; every state is paired with every action.
+        gram : array or QueryGram, optional
+            ``query_gram(states)``; wrap it in :class:`QueryGram` to reuse it
+            across calls (the weight sums used by ``normalize`` are then
+            computed once).
 
         Returns
         -------
@@ -518,16 +504,33 @@ class ConditionalMeanEmbedding:
             gram = self.query_gram(states)
         if actions is None:
             raise InputError("give the query actions")
-        KA = self._action_rows(actions)
-        out = self._expect_alpha(self.solve(V), gram, KA)
+        qg = gram if isinstance(gram, QueryGram) else QueryGram(np.asarray(gram))
+        acts = as_matrix(actions, "actions", self.transitions_.action_dim)
+        if acts.shape[0] == 0:
+            raise InputError("empty action set")
+        out = self._expect_alpha(self.solve(self._internal(V)), qg.matrix, acts)
         if self.normalize:
-            sums = self._expect_alpha(self._ones_alpha[:, None], gram, KA)[..., 0]
-            out = out / _safe_denominator(sums)[..., None]
+            key = ("sums", acts.tobytes())
+            if key not in qg.cache:
+                ones = self._expect_alpha(self._ones_alpha[:, None], qg.matrix, acts)[..., 0]
+                qg.cache[key] = _safe_denominator(ones)
+            out = out / qg.cache[key][..., None]
         return out[..., 0] if squeeze else out
 
-    def _expect_alpha(self, alpha: np.ndarray, gram: np.ndarray, KA: np.ndarray) -> np.ndarray:
+    def _expect_alpha(self, alpha: np.ndarray, gram: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``k_Y(Y, (q, a_j))^T alpha`` for all queries q and actions j: (n, M, R)."""
-        M, R = KA.shape[0], alpha.shape[1]
+        M, R = actions.shape[0], alpha.shape[1]
+        groups = self._factor.groups
+        if groups is not None:
+            # product with a delta action kernel: only the block of action j contributes
+            out = np.zeros((gram.shape[0], M, R))
+            for j, a in enumerate(actions):
+                hit = np.flatnonzero(np.all(self._group_actions == a, axis=1))
+                if hit.size:
+                    sl = groups[int(hit[0])]
+                    out[:, j, :] = gram[:, sl] @ alpha[sl]
+            return out
+        KA = self.kernel_.action.matrix(actions, self.transitions_.actions)
         if self.kernel_.combine == "product":
             W = (KA.T[:, :, None] * alpha[:, None, :]).reshape(alpha.shape[0], M * R)
             return (gram @ W).reshape(gram.shape[0], M, R)
@@ -542,7 +545,9 @@ class ConditionalMeanEmbedding:
         self._check_fitted()
         if gram is None:
             gram = self.query_gram(states)
-        KA = self._action_rows(actions)
+        gram = gram.matrix if isinstance(gram, QueryGram) else np.asarray(gram)
+        Aq = as_matrix(actions, "actions", self.transitions_.action_dim)
+        KA = self.kernel_.action.matrix(Aq, self._internal(self.transitions_.actions))
         M = KA.shape[0]
         if self.kernel_.combine == "product":
             rhs = gram[:, None, :] * KA[None, :, :]
@@ -552,7 +557,27 @@ class ConditionalMeanEmbedding:
         B = self.solve(rhs.reshape(n * M, m).T).T.reshape(n, M, m)
         if self.normalize:
             B = B / _safe_denominator(B.sum(axis=2))[..., None]
+        if self.order_ is not None:
+            out = np.empty_like(B)
+            out[..., self.order_] = B
+            B = out
         return B
+
+
+@dataclass(eq=False)
+class QueryGram:
+    """A query Gram matrix ``k_X^in(Q, X)`` with a cache for quantities derived from it.
+
+    The dynamic programme builds one per query block and passes it to every
+    stage, so that what depends only on the queries is computed once.
+    """
+
+    matrix: np.ndarray
+    cache: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.matrix.shape
 
 
 def _safe_denominator(s: np.ndarray) -> np.ndarray:

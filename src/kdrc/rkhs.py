@@ -12,9 +12,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._validation import as_matrix, positive
-from .embedding import CholeskyFactor, factorize_built, state_gram
+from .embedding import state_gram
 from .errors import NotFittedError, ShapeError
 from .kernels import Kernel
+from .lowrank import DenseSolver, LowRankSolver, factorize_kernel
 
 
 @dataclass
@@ -34,7 +35,7 @@ class RKHSNorm:
     kernel: Kernel | None = None
     points: np.ndarray | None = None
     regularization: float | None = None
-    _factor: CholeskyFactor | None = field(default=None, init=False, repr=False)
+    _factor: LowRankSolver | DenseSolver | None = field(default=None, init=False, repr=False)
 
     def fit(
         self, points=None, kernel: Kernel | None = None, regularization: float | None = None
@@ -48,7 +49,9 @@ class RKHSNorm:
         lam = positive(lam, "RKHS-norm regularization λ'")
         P = as_matrix(P, "norm points", k.dim)
         self.kernel_, self.points_, self.lambda_ = k, P, lam
-        self._factor = factorize_built(lambda: state_gram(k, P, P), lam, what="RKHS-norm Gram")
+        self._factor = factorize_kernel(
+            k, P, lam, lambda: state_gram(k, P, P), what="RKHS-norm Gram"
+        )
         return self
 
     def norm(self, values) -> np.ndarray:

@@ -1,0 +1,157 @@
+"""Rank-revealing factorisation of regularised kernel Gram matrices.
+
+``factorize_kernel`` factorises ``K + λI`` for a kernel Gram matrix ``K`` on
+points ``Z``.  It first runs a pivoted Cholesky decomposition ``K ≈ F Fᵀ``
+(evaluating only the pivot columns) and stops when the trace of the residual
+``E = K − F Fᵀ`` (a PSD matrix, so ``‖E‖₂ ≤ tr E``) falls below
+``rtol · λ``: solves with ``F Fᵀ + λI`` then differ from solves with ``K + λI``
+by a relative amount of order ``rtol`` (default 1e-8), i.e. the result is exact
+to that stated tolerance.  Smooth kernels on low-dimensional data have a small
+numerical rank r, and the factorisation costs O(m r²) instead of O(m³) and
+O(m r) memory; if the rank exceeds ``max_rank_fraction · m`` the dense Cholesky
+factorisation (with jitter retry) is used instead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from ._mmd_support import pivoted_cholesky
+from .errors import NumericalError
+
+#: Default relative tolerance of the low-rank path (see module docstring).
+DEFAULT_RTOL = 1e-8
+#: Use the dense path when the numerical rank exceeds this fraction of m.
+DEFAULT_MAX_RANK_FRACTION = 0.25
+
+
+@dataclass(frozen=True, eq=False)
+class LowRankSolver:
+    """Solves with ``F Fᵀ + λI`` by the Woodbury identity, O(m r) per right-hand side.
+
+    ``(F Fᵀ + λI)^{-1} B = (B − F (λI + FᵀF)^{-1} Fᵀ B) / λ``.
+    """
+
+    F: np.ndarray
+    lam: float
+    inner: tuple[np.ndarray, bool]
+    residual_trace: float
+    jitter: float = 0.0
+
+    @property
+    def rank(self) -> int:
+        return self.F.shape[1]
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        B = np.asarray(B, dtype=float)
+        FtB = self.F.T @ B
+        return (B - self.F @ sla.cho_solve(self.inner, FtB, check_finite=False)) / self.lam
+
+
+@dataclass(frozen=True, eq=False)
+class DenseSolver:
+    """Cholesky factor of a dense ``K + (λ + jitter) I``."""
+
+    factor: tuple[np.ndarray, bool]
+    lam: float
+    jitter: float
+
+    rank = None
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        return sla.cho_solve(self.factor, B, check_finite=False)
+
+
+def dense_factor(
+    build: Callable[[], np.ndarray], lam: float, *, max_tries: int = 4, what: str = "Gram"
+) -> DenseSolver:
+    """Build a Gram matrix with ``build()`` and factorise ``G + lam I``, retrying with jitter.
+
+    If the Cholesky factorisation fails (the matrix is numerically not positive
+    definite), it is retried up to ``max_tries`` times with a jitter added to the
+    diagonal, starting at ``1e-10 × mean(diag)`` and growing tenfold; the jitter
+    used is recorded.  ``build`` is called again for each retry, since a failed
+    factorisation leaves the matrix partially overwritten.  If every try fails,
+    :class:`NumericalError`.
+    """
+    jitter = 0.0
+    for attempt in range(max_tries + 1):
+        G = build()
+        diag = np.einsum("ii->i", G)
+        scale = float(np.mean(diag)) if diag.size else 1.0
+        diag += lam + jitter
+        try:
+            c = sla.cho_factor(G, lower=True, overwrite_a=True, check_finite=False)
+            return DenseSolver(c, lam, jitter)
+        except np.linalg.LinAlgError:
+            jitter = 1e-10 * scale if jitter == 0.0 else 10.0 * jitter
+            if attempt == max_tries:
+                break
+    raise NumericalError(
+        f"Cholesky factorisation of the {what} + {lam:g} I failed even with jitter {jitter:g}; "
+        "increase the regularisation"
+    )
+
+
+def factorize_kernel(
+    kernel,
+    Z: np.ndarray,
+    lam: float,
+    build_dense: Callable[[], np.ndarray],
+    *,
+    rtol: float = DEFAULT_RTOL,
+    max_rank_fraction: float = DEFAULT_MAX_RANK_FRACTION,
+    what: str = "Gram",
+) -> LowRankSolver | DenseSolver:
+    """Factorise ``K(Z, Z) + lam I``: low-rank to tolerance ``rtol`` when cheap, else dense.
+
+    Parameters
+    ----------
+    kernel
+        Object with ``matrix(X, Y)`` and ``diag(X)`` on the rows of ``Z``.
+    build_dense : callable
+        Builds the dense Gram matrix (used when the numerical rank is large).
+    """
+    m = Z.shape[0]
+    max_rank = int(max_rank_fraction * m)
+    if max_rank >= 16:
+        diag = np.asarray(kernel.diag(Z), dtype=float)
+        scale = float(diag.max()) if m else 1.0
+        # max residual diagonal <= tol * scale  implies  tr(E) <= m * tol * scale
+        tol = rtol * lam / (m * scale) if scale > 0 else 0.0
+        F, _ = pivoted_cholesky(kernel, Z, tol=tol, max_rank=max_rank)
+        resid = float(diag.sum() - np.einsum("ij,ij->", F, F))
+        if F.shape[1] < max_rank:
+            inner = F.T @ F
+            inner[np.diag_indices_from(inner)] += lam
+            try:
+                c = sla.cho_factor(inner, lower=True, check_finite=False)
+            except np.linalg.LinAlgError:  # pragma: no cover - inner is SPD for lam > 0
+                c = None
+            if c is not None:
+                return LowRankSolver(F, lam, c, max(resid, 0.0))
+    return dense_factor(build_dense, lam, what=what)
+
+
+@dataclass(frozen=True)
+class PairKernel:
+    """A state-action kernel seen as a kernel on stacked rows ``[x, a]``."""
+
+    kernel: object
+    state_dim: int
+
+    def matrix(self, Z1: np.ndarray, Z2: np.ndarray) -> np.ndarray:
+        d = self.state_dim
+        k = self.kernel
+        return k.combine_blocks(
+            k.state.matrix(Z1[:, :d], Z2[:, :d]), k.action.matrix(Z1[:, d:], Z2[:, d:])
+        )
+
+    def diag(self, Z: np.ndarray) -> np.ndarray:
+        d = self.state_dim
+        k = self.kernel
+        return k.combine_blocks(k.state.diag(Z[:, :d]), k.action.diag(Z[:, d:]))
