@@ -82,7 +82,7 @@ def fitted_sd05():
 def test_values_close_to_ground_truth_where_safety_is_uncertain(fitted_sd05):
     """sd 0.5: true safety 0.34–0.62 over S.  At m = 2000 the statistical error of an
     18-step value is a few hundredths (see the slow test's note); 0.06 is ~2.5 of its sd."""
-    system, tr, cme = fitted_sd05
+    system, _tr, cme = fitted_sd05
     problem = SafetyProblem(horizon=18, actions=ACTIONS, safe_set=S)
     truth = grid_dp(system, problem, 19.0, 22.0, cells=2000).value(GRID)
     v = solve(problem, cme, points=GRID).values[0, 0]
@@ -91,7 +91,7 @@ def test_values_close_to_ground_truth_where_safety_is_uncertain(fitted_sd05):
 
 
 def test_policy_rollouts_agree_with_exact_value_of_that_policy(fitted_sd05):
-    system, tr, cme = fitted_sd05
+    system, _tr, cme = fitted_sd05
     problem = SafetyProblem(horizon=10, actions=ACTIONS, safe_set=S)
     res = solve(problem, cme, points=GRID)
     policy = res.policy_fn()
@@ -107,7 +107,7 @@ def test_policy_rollouts_agree_with_exact_value_of_that_policy(fitted_sd05):
 
 
 def test_safety_values_in_unit_interval_and_nonincreasing_in_radius(fitted_sd05):
-    _, tr, cme = fitted_sd05
+    _, _tr, cme = fitted_sd05
     problem = SafetyProblem(horizon=6, actions=ACTIONS, safe_set=S)
     res = solve(problem, cme, MMDBall((0.0, 0.001, 0.01, 0.1)), points=GRID)
     assert np.all((res.values >= 0) & (res.values <= 1))
@@ -118,7 +118,7 @@ def test_safety_values_in_unit_interval_and_nonincreasing_in_radius(fitted_sd05)
 @settings(max_examples=8, deadline=None)
 @given(st.lists(st.floats(0.0, 0.2), min_size=2, max_size=4), st.integers(1, 8))
 def test_property_robust_values_monotone_in_radius(fitted_sd05, radii, horizon):
-    _, tr, cme = fitted_sd05
+    _, _tr, cme = fitted_sd05
     radii = sorted(radii)
     problem = SafetyProblem(horizon=horizon, actions=ACTIONS, safe_set=S)
     res = solve(problem, cme, MMDBall(tuple(radii)), points=GRID)
@@ -127,7 +127,7 @@ def test_property_robust_values_monotone_in_radius(fitted_sd05, radii, horizon):
 
 
 def test_radii_in_one_pass_equal_separate_runs(fitted_sd05):
-    _, tr, cme = fitted_sd05
+    _, _tr, cme = fitted_sd05
     problem = SafetyProblem(horizon=5, actions=ACTIONS, safe_set=S)
     both = solve(problem, cme, MMDBall((0.0, 0.02)), points=GRID)
     for i, r in enumerate((0.0, 0.02)):
@@ -139,7 +139,7 @@ def test_radii_in_one_pass_equal_separate_runs(fitted_sd05):
 
 
 def test_blockwise_path_equals_cached_path(fitted_sd05):
-    _, tr, cme = fitted_sd05
+    _, _tr, cme = fitted_sd05
     problem = SafetyProblem(horizon=4, actions=ACTIONS, safe_set=S)
     cached = solve(problem, cme, MMDBall((0.0, 0.01)), points=GRID)
     blocked = solve(problem, cme, MMDBall((0.0, 0.01)), points=GRID, max_cache_bytes=1)
@@ -148,7 +148,7 @@ def test_blockwise_path_equals_cached_path(fitted_sd05):
 
 
 def test_policy_and_value_methods_reproduce_grid_results(fitted_sd05):
-    _, tr, cme = fitted_sd05
+    _, _tr, cme = fitted_sd05
     problem = SafetyProblem(horizon=5, actions=ACTIONS, safe_set=S)
     res = solve(problem, cme, MMDBall((0.0, 0.01)), points=GRID)
     for stage in range(5):
@@ -209,7 +209,7 @@ def test_bad_problem_input():
 
 
 def test_solve_rejects_incompatible_inputs(fitted_sd05):
-    _, tr, cme = fitted_sd05
+    _, _tr, cme = fitted_sd05
     with pytest.raises(ShapeError, match="safe_set has dimension 2"):
         solve(SafetyProblem(horizon=2, actions=ACTIONS, safe_set=Box((0, 0), (1, 1))), cme)
     with pytest.raises(ShapeError, match="actions have dimension 2"):
@@ -221,5 +221,5 @@ def test_solve_rejects_incompatible_inputs(fitted_sd05):
     res = solve(SafetyProblem(horizon=2, actions=ACTIONS, safe_set=S), cme, points=GRID)
     with pytest.raises(InputError, match="stage"):
         res.policy(2, GRID)
-    with pytest.raises(InputError, match="radius 0.5 was not solved"):
+    with pytest.raises(InputError, match=r"radius 0\.5 was not solved"):
         res.value(GRID, radius=0.5)
