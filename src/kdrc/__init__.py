@@ -10,6 +10,7 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from .ambiguity import MMDBall, Nominal
+from .config import Config, load_config, solve_config
 from .data import Transitions
 from .dp import DPResult, solve
 from .embedding import ConditionalMeanEmbedding, mean_embedding, mmd
@@ -23,6 +24,7 @@ from .errors import (
     ResultError,
     ShapeError,
 )
+from .io import read_transitions, write_transitions_csv
 from .kernels import (
     CubicSpline,
     Delta,
@@ -33,6 +35,7 @@ from .kernels import (
     StateActionKernel,
 )
 from .problems import Box, CostProblem, Predicate, QuadraticCost, ReachAvoidProblem, SafetyProblem
+from .results import load_result, results_equal, save_result
 from .rkhs import RKHSNorm
 from .systems import TCL, AdditiveNoiseSystem, authors_tcl_noise, sample_transitions
 
@@ -41,6 +44,7 @@ __all__ = [
     "AdditiveNoiseSystem",
     "Box",
     "ConditionalMeanEmbedding",
+    "Config",
     "ConfigError",
     "CostProblem",
     "CubicSpline",
@@ -68,8 +72,15 @@ __all__ = [
     "Transitions",
     "__version__",
     "authors_tcl_noise",
+    "load_config",
+    "load_result",
     "mean_embedding",
     "mmd",
+    "read_transitions",
+    "results_equal",
     "sample_transitions",
+    "save_result",
     "solve",
+    "solve_config",
+    "write_transitions_csv",
 ]
