@@ -1,10 +1,13 @@
-import os
-
-# Keep BLAS single-threaded per process in tests so timings and memory stay predictable
-# on the 2-core CI machine; numerical results do not depend on it.
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-import matplotlib  # noqa: E402
+import matplotlib
+import pytest
+from threadpoolctl import threadpool_limits
 
 matplotlib.use("Agg")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _single_threaded_blas():
+    """Tests run with one BLAS thread (numpy's and scipy's OpenBLAS pools alike): on the
+    2-core CI machine this keeps runtimes predictable; results do not depend on it."""
+    with threadpool_limits(1):
+        yield

@@ -124,7 +124,10 @@ class MMDBall:
                 "(values are known at the data's next states)"
             )
         norm = RKHSNorm(spec.kernel, None, spec.regularization).fit(
-            cme.transitions_.next_states, cme.output_kernel_, cme.lambda_eff_
+            cme.transitions_.next_states,
+            cme.output_kernel_,
+            cme.lambda_eff_,
+            approximation=cme.approximation,
         )
         return _BoundMMDBall(cme, self.radii, norm)
 

@@ -276,7 +276,7 @@ def solve(
     actions = problem.action_array
     terms_all = stage_terms(problem, Q)
 
-    cache = QueryGram(cme.query_gram(Q)) if n * m * 8 <= max_cache_bytes else None
+    cache = cme.query_gram(Q) if cme.query_bytes(n) <= max_cache_bytes else None
     blocks = (
         [slice(0, n)]
         if cache is not None
@@ -289,15 +289,15 @@ def solve(
         )
 
     V = np.empty((N + 1, n, R))
-    pol = np.empty((N, n, R), dtype=np.int64)
+    pol = np.empty((N, n - m, R), dtype=np.int64)  # kept at the output points only
     V[N] = terminal_values(problem, Q, terms_all)[:, None]
     for k in range(N - 1, -1, -1):
         v_next = V[k + 1, :m]
         for sl in blocks:
-            gram = cache if cache is not None else QueryGram(cme.query_gram(Q[sl]))
-            V[k, sl], pol[k, sl] = bellman_step(
-                problem, bound, v_next, gram, actions, sub(terms_all, sl)
-            )
+            gram = cache if cache is not None else cme.query_gram(Q[sl])
+            V[k, sl], idx = bellman_step(problem, bound, v_next, gram, actions, sub(terms_all, sl))
+            lo, hi = max(sl.start, m), max(sl.stop, m)
+            pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
         if progress is not None:
             progress(N - k, N)
     return DPResult(
@@ -308,7 +308,7 @@ def solve(
         sample_values=V[:, :m].copy(),
         points=P,
         values=np.ascontiguousarray(V[:, m:].transpose(2, 0, 1)),
-        policy_index=np.ascontiguousarray(pol[:, m:].transpose(2, 0, 1)),
+        policy_index=np.ascontiguousarray(pol.transpose(2, 0, 1)),
         bound=bound,
         metadata={
             "kdrc_version": __version__,

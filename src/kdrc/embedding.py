@@ -24,6 +24,7 @@ import numpy as np
 from ._validation import as_matrix, positive
 from .data import Transitions
 from .errors import InputError, NotFittedError, ShapeError
+from .features import Approximation, FeatureCME
 from .kernels import (
     DEFAULT_BLOCK_BYTES,
     Delta,
@@ -321,6 +322,9 @@ class ConditionalMeanEmbedding:
         Size of the random subsample used by the automatic selection.
     seed : int
         Seed of the subsample.
+    approximation : Nystrom or RandomFourier, optional
+        Low-rank path (see :mod:`kdrc.features`): O(m r) memory, no m × m array
+        is formed anywhere (embedding, RKHS norm, DP).  None: the exact path.
 
     Attributes
     ----------
@@ -351,7 +355,8 @@ class ConditionalMeanEmbedding:
     normalize: bool = True
     selection_subsample: int = 1000
     seed: int = 0
-    _factor: BlockCholesky | None = field(default=None, init=False, repr=False)
+    approximation: Approximation | None = None
+    _factor: BlockCholesky | FeatureCME | None = field(default=None, init=False, repr=False)
 
     # -- fitting
     def _validate(self) -> None:
@@ -404,8 +409,19 @@ class ConditionalMeanEmbedding:
         self.kernel_ = kernel
         self.lambda_eff_ = float(lam_eff)
         self.regularization_ = lam_eff / m if self.convention == "paper" else lam_eff
-        groups = action_groups(kernel, transitions.actions)
+        self.transitions_ = transitions
         self.order_ = None
+        if self.approximation is not None:
+            X, A = transitions.states, transitions.actions
+            self._X = X
+            self._factor = FeatureCME.fit(self.approximation, kernel, X, A, lam_eff)
+            self.jitter_ = 0.0
+            self.rank_ = self._factor.rank
+            self._ones_alpha = (
+                self._factor.coefficients(np.ones((m, 1))) if self.normalize else None
+            )
+            return self
+        groups = action_groups(kernel, transitions.actions)
         if groups is not None:
             # order the data by action so that each block is a contiguous slice
             order = np.concatenate(groups)
@@ -413,7 +429,6 @@ class ConditionalMeanEmbedding:
                 self.order_ = order
             sizes = np.cumsum([0] + [len(g) for g in groups])
             groups = [slice(int(a), int(b)) for a, b in itertools.pairwise(sizes)]
-        self.transitions_ = transitions
         X, A = transitions.states, transitions.actions
         if self.order_ is not None:
             X, A = X[self.order_], A[self.order_]
@@ -451,15 +466,24 @@ class ConditionalMeanEmbedding:
         self._check_fitted()
         return self.transitions_.m
 
-    def query_gram(self, states, max_bytes: int = DEFAULT_BLOCK_BYTES) -> np.ndarray:
+    def query_gram(self, states, max_bytes: int = DEFAULT_BLOCK_BYTES) -> QueryGram:
         """State-kernel Gram ``k_X^in(states, X)`` (n, m) between queries and data states.
 
         Together with the action kernel it gives every ``k_Y(Y, (x, a))``; the
         dynamic programme computes it once and reuses it across stages and radii.
+        On the low-rank path it holds the query features (n, r) instead.
         """
         self._check_fitted()
         Q = as_matrix(states, "states", self.transitions_.state_dim)
-        return state_gram(self.kernel_.state, Q, self._X, max_bytes)
+        if isinstance(self._factor, FeatureCME):
+            return QueryGram(None, self._factor.state_map.transform(Q, max_bytes), self.m)
+        return QueryGram(state_gram(self.kernel_.state, Q, self._X, max_bytes))
+
+    def query_bytes(self, n: int) -> int:
+        """Bytes of the query Gram (or query features) of ``n`` query states."""
+        self._check_fitted()
+        width = self._factor.state_map.dim if isinstance(self._factor, FeatureCME) else self.m
+        return 8 * n * width
 
     def solve(self, values: np.ndarray) -> np.ndarray:
         """``(K_Y + λ_eff I)^{-1} values`` with the stored factor (internal data order)."""
@@ -508,12 +532,19 @@ class ConditionalMeanEmbedding:
         acts = as_matrix(actions, "actions", self.transitions_.action_dim)
         if acts.shape[0] == 0:
             raise InputError("empty action set")
-        out = self._expect_alpha(self.solve(self._internal(V)), qg.matrix, acts)
+        if isinstance(self._factor, FeatureCME):
+            fc = self._factor
+            out = fc.evaluate(qg.features, acts, fc.coefficients(V))
+            ones_of = lambda: fc.evaluate(qg.features, acts, self._ones_alpha)[..., 0]  # noqa: E731
+        else:
+            out = self._expect_alpha(self.solve(self._internal(V)), qg.matrix, acts)
+            ones_of = lambda: self._expect_alpha(  # noqa: E731
+                self._ones_alpha[:, None], qg.matrix, acts
+            )[..., 0]
         if self.normalize:
             key = ("sums", acts.tobytes())
             if key not in qg.cache:
-                ones = self._expect_alpha(self._ones_alpha[:, None], qg.matrix, acts)[..., 0]
-                qg.cache[key] = _safe_denominator(ones)
+                qg.cache[key] = _safe_denominator(ones_of())
             out = out / qg.cache[key][..., None]
         return out[..., 0] if squeeze else out
 
@@ -537,6 +568,24 @@ class ConditionalMeanEmbedding:
         base = gram @ alpha  # (n, R)
         return base[:, None, :] + (KA @ alpha)[None, :, :]
 
+    def _feature_weights(self, gram: QueryGram, Aq: np.ndarray) -> np.ndarray:
+        import scipy.linalg as sla
+
+        fc = self._factor
+        FAq = fc.action_map.transform(Aq)
+        n = gram.features.shape[0]
+        B = np.empty((n, Aq.shape[0], self.m))
+        for j in range(Aq.shape[0]):
+            if fc.combine == "product":
+                phi = np.einsum("ns,t->nst", gram.features, FAq[j]).reshape(n, -1)
+            else:
+                phi = np.hstack([gram.features, np.repeat(FAq[j][None], n, 0)])
+            W = sla.cho_solve(fc.inner, phi.T, check_finite=False)
+            B[:, j, :] = fc.data_features_times(W).T
+        if self.normalize:
+            B = B / _safe_denominator(B.sum(axis=2))[..., None]
+        return B
+
     def weights(self, states, actions, *, gram: np.ndarray | None = None) -> np.ndarray:
         """CME weights β(x, a) for every query state and action: (n, M, m).
 
@@ -545,6 +594,8 @@ class ConditionalMeanEmbedding:
         self._check_fitted()
         if gram is None:
             gram = self.query_gram(states)
+        if isinstance(self._factor, FeatureCME):
+            return self._feature_weights(gram, as_matrix(actions, "actions"))
         gram = gram.matrix if isinstance(gram, QueryGram) else np.asarray(gram)
         Aq = as_matrix(actions, "actions", self.transitions_.action_dim)
         KA = self.kernel_.action.matrix(Aq, self._internal(self.transitions_.actions))
@@ -569,15 +620,21 @@ class QueryGram:
     """A query Gram matrix ``k_X^in(Q, X)`` with a cache for quantities derived from it.
 
     The dynamic programme builds one per query block and passes it to every
-    stage, so that what depends only on the queries is computed once.
+    stage, so that what depends only on the queries is computed once.  On the
+    low-rank path ``matrix`` is None and ``features`` holds the query features.
     """
 
-    matrix: np.ndarray
+    matrix: np.ndarray | None
+    features: np.ndarray | None = None
+    m: int | None = None
     cache: dict = field(default_factory=dict)
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.matrix.shape
+        """(number of queries, number of data points m)."""
+        if self.matrix is not None:
+            return self.matrix.shape
+        return (self.features.shape[0], int(self.m))
 
 
 def _safe_denominator(s: np.ndarray) -> np.ndarray:

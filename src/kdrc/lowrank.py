@@ -46,6 +46,13 @@ class LowRankSolver:
     def rank(self) -> int:
         return self.F.shape[1]
 
+    @classmethod
+    def from_factor(cls, F: np.ndarray, lam: float) -> LowRankSolver:
+        """Solver for ``F Fᵀ + lam I`` given the factor F (m, r)."""
+        inner = F.T @ F
+        inner[np.diag_indices_from(inner)] += lam
+        return cls(F, lam, sla.cho_factor(inner, lower=True, check_finite=False), float("nan"))
+
     def solve(self, B: np.ndarray) -> np.ndarray:
         B = np.asarray(B, dtype=float)
         FtB = self.F.T @ B

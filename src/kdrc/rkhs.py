@@ -14,6 +14,7 @@ import numpy as np
 from ._validation import as_matrix, positive
 from .embedding import state_gram
 from .errors import NotFittedError, ShapeError
+from .features import Approximation, fit_feature_map
 from .kernels import Kernel
 from .lowrank import DenseSolver, LowRankSolver, factorize_kernel
 
@@ -38,9 +39,17 @@ class RKHSNorm:
     _factor: LowRankSolver | DenseSolver | None = field(default=None, init=False, repr=False)
 
     def fit(
-        self, points=None, kernel: Kernel | None = None, regularization: float | None = None
+        self,
+        points=None,
+        kernel: Kernel | None = None,
+        regularization: float | None = None,
+        approximation: Approximation | None = None,
     ) -> RKHSNorm:
-        """Factorise ``K' + λ'I`` once; arguments fill in what the spec left open."""
+        """Factorise ``K' + λ'I`` once; arguments fill in what the spec left open.
+
+        With ``approximation`` (Nyström or random Fourier features Ψ of the kernel
+        at the points), ``K' ≈ ΨΨᵀ`` and no k × k array is formed.
+        """
         k = self.kernel or kernel
         P = self.points if self.points is not None else points
         lam = self.regularization if self.regularization is not None else regularization
@@ -49,9 +58,13 @@ class RKHSNorm:
         lam = positive(lam, "RKHS-norm regularization λ'")
         P = as_matrix(P, "norm points", k.dim)
         self.kernel_, self.points_, self.lambda_ = k, P, lam
-        self._factor = factorize_kernel(
-            k, P, lam, lambda: state_gram(k, P, P), what="RKHS-norm Gram"
-        )
+        if approximation is not None:
+            F = fit_feature_map(approximation, k, P).transform(P)
+            self._factor = LowRankSolver.from_factor(F, lam)
+        else:
+            self._factor = factorize_kernel(
+                k, P, lam, lambda: state_gram(k, P, P), what="RKHS-norm Gram"
+            )
         return self
 
     def norm(self, values) -> np.ndarray:
@@ -69,3 +82,8 @@ class RKHSNorm:
         sq = np.einsum("ir,ir->r", V, alpha) - self.lambda_ * np.einsum("ir,ir->r", alpha, alpha)
         out = np.sqrt(np.maximum(sq, 0.0))
         return out[0] if squeeze else out
+
+    @property
+    def factor_(self) -> np.ndarray | None:
+        """The low-rank factor F with ``K' ≈ F Fᵀ`` when one was used, else None."""
+        return getattr(self._factor, "F", None)
