@@ -53,6 +53,15 @@ class LowRankSolver:
         inner[np.diag_indices_from(inner)] += lam
         return cls(F, lam, sla.cho_factor(inner, lower=True, check_finite=False), float("nan"))
 
+    def ridge_norm_sq(self, V: np.ndarray) -> np.ndarray:
+        """``vᵀα − λ‖α‖²`` with ``α = (F Fᵀ + λI)^{-1} v`` for each column of V.
+
+        Equals ``‖(λI + FᵀF)^{-1} Fᵀ v‖²`` (substitute the Woodbury form), which
+        needs one pass over F and has no cancellation.
+        """
+        w = sla.cho_solve(self.inner, self.F.T @ V, check_finite=False)
+        return np.einsum("ir,ir->r", w, w)
+
     def solve(self, B: np.ndarray) -> np.ndarray:
         B = np.asarray(B, dtype=float)
         FtB = self.F.T @ B

@@ -2,7 +2,8 @@
 
 ``alpha = (K' + λ' I)^{-1} f(X')`` and ``‖f‖_H ≈ sqrt(alphaᵀ K' alpha)``.  Since
 ``K' = (K' + λ'I) − λ'I``, ``alphaᵀ K' alpha = fᵀ alpha − λ' ‖alpha‖²``, so one
-factorisation and one solve give the norm of many functions at once.
+factorisation and one solve give the norm of many functions at once.  With a
+low-rank factor ``K' ≈ F Fᵀ`` this equals ``‖(λ'I + FᵀF)^{-1} Fᵀ f‖²``.
 """
 
 from __future__ import annotations
@@ -78,8 +79,13 @@ class RKHSNorm:
             raise ShapeError(
                 f"values has {V.shape[0]} rows, the norm has {self.points_.shape[0]} points"
             )
-        alpha = self._factor.solve(V)
-        sq = np.einsum("ir,ir->r", V, alpha) - self.lambda_ * np.einsum("ir,ir->r", alpha, alpha)
+        if isinstance(self._factor, LowRankSolver):
+            sq = self._factor.ridge_norm_sq(V)
+        else:
+            alpha = self._factor.solve(V)
+            sq = np.einsum("ir,ir->r", V, alpha) - self.lambda_ * np.einsum(
+                "ir,ir->r", alpha, alpha
+            )
         out = np.sqrt(np.maximum(sq, 0.0))
         return out[0] if squeeze else out
 
