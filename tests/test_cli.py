@@ -1,0 +1,385 @@
+"""End-to-end tests of the ``kdrc`` command: simulate, solve, validate, reproduce, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from kdrc import load_result, read_transitions
+from kdrc.cli import app
+
+# The problem file of the issue, verbatim.
+EXAMPLE = """\
+[data]
+path = "tcl.csv"                 # CSV with a header row; also .npz with arrays of these names
+state = ["temp"]                 # column names of the state
+action = ["on"]                  # column names of the action
+next_state = ["temp_next"]       # column names of the next state
+
+[kernel]                         # optional; defaults are the library's recommended ones
+state = { type = "gaussian", gamma = 100.0 }
+action = { type = "delta" }
+combine = "product"
+
+[embedding]
+regularization = "auto"          # or a number
+convention = "unscaled"          # (K + λI); "paper" is (K + mλI)
+
+[problem]
+type = "safety"                  # or "cost"
+horizon = 18                     # transitions: states x_0..x_18 must stay in the safe set
+safe_set = { lower = [19.0], upper = [22.0] }
+actions = [[0.0], [1.0]]
+
+[ambiguity]
+type = "mmd-ball"                # "nominal", "mmd-ball"; more as they land
+radii = [0.0, 0.01, 0.05]
+
+[output]
+grid = { lower = [18.0], upper = [23.0], points = [35] }
+"""
+
+runner = CliRunner()
+
+
+def run(*args: str):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def assert_fails(res, *fragments: str) -> str:
+    """A failed run: non-zero exit, exactly one line on stderr naming what is wrong."""
+    assert res.exit_code != 0, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    err = res.stderr.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "Traceback" not in res.output
+    for f in fragments:
+        assert f in err, (f, err)
+    return err
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    """A folder with 300 simulated TCL transitions and the issue's problem file."""
+    d = tmp_path_factory.mktemp("cli")
+    res = run("simulate", "tcl", "--samples", 300, "--seed", 1, "--out", d / "tcl.csv")
+    assert res.exit_code == 0, res.output
+    (d / "problem.toml").write_text(EXAMPLE)
+    return d
+
+
+@pytest.fixture(scope="module")
+def solved(work):
+    out = work / "result"
+    res = run("solve", work / "problem.toml", "--out", out)
+    assert res.exit_code == 0, res.output
+    return out, res
+
+
+def _problem(work, name: str, edit=None, text: str | None = None):
+    """Write a variant of the example problem file next to the data."""
+    doc = text if text is not None else EXAMPLE
+    if edit is not None:
+        doc = edit(doc)
+    p = work / name
+    p.write_text(doc)
+    return p
+
+
+# ------------------------------------------------------------------- simulate
+
+
+def test_simulate_writes_a_seeded_csv(work, tmp_path):
+    tr = read_transitions(work / "tcl.csv", ["temp"], ["on"], ["temp_next"])
+    assert tr.m == 300
+    assert np.all((tr.states >= 19.0) & (tr.states <= 22.0))
+    assert set(np.unique(tr.actions)) == {0.0, 1.0}
+    assert (
+        run("simulate", "tcl", "-n", 300, "--seed", 1, "--out", tmp_path / "b.csv").exit_code == 0
+    )
+    assert (tmp_path / "b.csv").read_bytes() == (work / "tcl.csv").read_bytes()
+    res = run("simulate", "tcl", "-n", 50, "--noise-sd", 0.1, "--out", tmp_path / "n.csv", "-q")
+    assert res.exit_code == 0 and res.output == ""
+    tn = read_transitions(tmp_path / "n.csv", ["temp"], ["on"], ["temp_next"])
+    assert tn.m == 50
+
+
+def test_simulate_refuses_to_overwrite(work, tmp_path):
+    p = tmp_path / "x.csv"
+    p.write_text("mine")
+    assert_fails(run("simulate", "tcl", "--out", p), "x.csv", "exists", "--force")
+    assert p.read_text() == "mine"
+    assert run("simulate", "tcl", "-n", 5, "--out", p, "--force", "-q").exit_code == 0
+    assert_fails(run("simulate", "tcl", "--out", p, "--force", "--noise-sd", "-1"), "--noise-sd")
+
+
+def test_simulate_unknown_system_is_a_usage_error(tmp_path):
+    res = run("simulate", "pendulum", "--out", tmp_path / "x.csv")
+    assert res.exit_code == 2 and "Traceback" not in res.output
+
+
+# ---------------------------------------------------------------------- solve
+
+
+def test_solve_writes_everything(solved, work):
+    out, res = solved
+    for f in (
+        "values.csv",
+        "result.npz",
+        "problem.toml",
+        "metadata.json",
+        "value_function.png",
+        "policy.png",
+        "manifest.json",
+    ):
+        assert (out / f).is_file(), f
+    assert "values at stage 0" in res.stdout
+    lines = (out / "values.csv").read_text().splitlines()
+    assert lines[0] == "radius,stage,temp,value,on"
+    assert len(lines) == 1 + 3 * 19 * 35
+    resolved = tomllib.loads((out / "problem.toml").read_text())
+    assert isinstance(resolved["embedding"]["regularization"], float)
+    assert resolved["data"]["path"] == "../tcl.csv"
+    meta = json.loads((out / "metadata.json").read_text())
+    for key in ("kdrc_version", "created", "seed", "data_sha256", "run_seconds", "command"):
+        assert key in meta, key
+    import hashlib
+
+    assert meta["data_sha256"] == hashlib.sha256((work / "tcl.csv").read_bytes()).hexdigest()
+    r = load_result(out)
+    assert r.values.shape == (3, 19, 35)
+    assert r.policy(0, np.array([[20.0], [21.5]])).shape == (2, 1)
+    # the resolved problem file solves again to the same values
+    again = run("solve", out / "problem.toml", "--out", work / "again", "-q")
+    assert again.exit_code == 0 and again.output == ""
+    assert load_result(work / "again") == r
+
+
+def test_solve_refuses_non_empty_folder_and_deletes_nothing(solved, work):
+    out, _ = solved
+    (out / "mine.txt").write_text("keep me")
+    before = sorted(p.name for p in out.iterdir())
+    assert_fails(
+        run("solve", work / "problem.toml", "--out", out), str(out), "not empty", "--force"
+    )
+    assert sorted(p.name for p in out.iterdir()) == before
+    res = run("solve", work / "problem.toml", "--out", out, "--force", "-q")
+    assert res.exit_code == 0, res.output
+    assert (out / "mine.txt").read_text() == "keep me"
+    load_result(out)
+
+
+def test_solve_unwritable_output(work):
+    blocker = work / "a-file"
+    blocker.write_text("")
+    assert_fails(run("solve", work / "problem.toml", "--out", blocker / "out"), "a-file")
+    assert_fails(run("solve", work / "problem.toml", "--out", blocker), "not a folder")
+
+
+CSV_HEADER = "temp,on,temp_next\n"
+
+
+@pytest.mark.parametrize(
+    ("rows", "fragments"),
+    [
+        ("20.0,0,20.2\n21.0,1,nan\n", ["bad.csv", "line 3", "'temp_next'", "non-finite"]),
+        ("20.0,0,20.2\n21.0,off,20.5\n", ["bad.csv", "line 3", "'on'", "not a number"]),
+        ("20.0,0,20.2\n21.0,1\n", ["bad.csv", "line 3", "ragged"]),
+    ],
+)
+def test_solve_bad_csv(work, tmp_path, rows, fragments):
+    (tmp_path / "bad.csv").write_text(CSV_HEADER + rows)
+    p = _problem(tmp_path, "p.toml", lambda t: t.replace('"tcl.csv"', '"bad.csv"'))
+    assert_fails(run("solve", p, "--out", tmp_path / "out"), *fragments)
+    assert not (tmp_path / "out").exists()
+
+
+def test_solve_missing_column(tmp_path):
+    (tmp_path / "bad.csv").write_text("temp,action,temp_next\n20,0,20\n")
+    p = _problem(tmp_path, "p.toml", lambda t: t.replace('"tcl.csv"', '"bad.csv"'))
+    assert_fails(run("solve", p, "--out", tmp_path / "o"), "bad.csv", "no column named 'on'")
+
+
+def test_solve_missing_data_file(tmp_path):
+    p = _problem(tmp_path, "p.toml", lambda t: t.replace('"tcl.csv"', '"none.csv"'))
+    assert_fails(run("solve", p, "--out", tmp_path / "o"), "none.csv", "does not exist")
+
+
+def test_solve_missing_problem_file(tmp_path):
+    assert_fails(run("solve", tmp_path / "none.toml", "--out", tmp_path / "o"), "none.toml")
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "fragments"),
+    [
+        ("horizon = 18", "horizon = 18\nhorizn = 3", ["unknown key 'problem.horizn'", "horizon"]),
+        ("[output]", "[outputs]", ["unknown key 'outputs'", "allowed"]),
+        ("horizon = 18", 'horizon = "18"', ["problem.horizon", "integer", "string"]),
+        ("gamma = 100.0", 'gamma = "wide"', ["kernel.state.gamma", "number"]),
+        (
+            "safe_set = { lower = [19.0], upper = [22.0] }",
+            "safe_set = { lower = [19.0, 0.0], upper = [22.0, 1.0] }",
+            ["problem.safe_set.lower", "dimension 2", "data.state", "1 column"],
+        ),
+        (
+            "lower = [18.0], upper",
+            "lower = [18.0, 0.0], upper",
+            ["output.grid.lower", "dimension 2"],
+        ),
+        (
+            "safe_set = { lower = [19.0], upper = [22.0] }",
+            "safe_set = { lower = [22.0], upper = [19.0] }",
+            ["problem.safe_set", "empty"],
+        ),
+        ("[[0.0], [1.0]]", "[[0.0], [1.0, 1.0]]", ["problem.actions[1]", "length 2"]),
+        ("[0.0, 0.01, 0.05]", "[0.0, -0.01]", ["ambiguity.radii[1]", ">= 0"]),
+        ('type = "mmd-ball"', 'type = "wasserstein"', ["ambiguity.type", "'mmd-ball'"]),
+        ("[data]", "[data", ["invalid TOML"]),
+    ],
+)
+def test_solve_bad_problem_file(work, old, new, fragments):
+    assert old in EXAMPLE
+    p = _problem(work, "bad.toml", lambda t: t.replace(old, new, 1))
+    err = assert_fails(run("solve", p, "--out", work / "never"), "bad.toml", *fragments)
+    assert err.startswith("kdrc: error:")
+    assert not (work / "never").exists()
+
+
+def test_solve_state_dimension_of_the_data(tmp_path):
+    S = np.random.default_rng(0).uniform(19, 22, (20, 2))
+    np.savez(tmp_path / "d.npz", temp=S, on=np.zeros(20), temp_next=S)
+    p = _problem(tmp_path, "p.toml", lambda t: t.replace('"tcl.csv"', '"d.npz"'))
+    assert_fails(run("solve", p, "--out", tmp_path / "o"), "d.npz", "dimension 2", "dimension 1")
+
+
+def test_solve_npz_data(work, tmp_path):
+    tr = read_transitions(work / "tcl.csv", ["temp"], ["on"], ["temp_next"])
+    np.savez(
+        tmp_path / "d.npz", temp=tr.states[:, 0], on=tr.actions[:, 0], temp_next=tr.next_states
+    )
+    p = _problem(
+        tmp_path,
+        "p.toml",
+        lambda t: t.replace('"tcl.csv"', '"d.npz"').replace("[0.0, 0.01, 0.05]", "[0.0]"),
+    )
+    res = run("solve", p, "--out", tmp_path / "o", "-q")
+    assert res.exit_code == 0, res.output
+    assert load_result(tmp_path / "o").radii == (0.0,)
+
+
+def test_solve_cost_problem(work, tmp_path):
+    text = EXAMPLE.replace(
+        """type = "safety"                  # or "cost"
+horizon = 18                     # transitions: states x_0..x_18 must stay in the safe set
+safe_set = { lower = [19.0], upper = [22.0] }""",
+        """type = "cost"
+horizon = 5
+x_ref = [20.5]
+Q = [[1.0]]
+R = [[0.01]]
+terminal_Q = [[1.0]]""",
+    ).replace('"tcl.csv"', f'"{(work / "tcl.csv").as_posix()}"')
+    p = _problem(tmp_path, "cost.toml", text=text)
+    res = run("solve", p, "--out", tmp_path / "o", "-q")
+    assert res.exit_code == 0, res.output
+    r = load_result(tmp_path / "o")
+    assert r.problem.kind == "cost"
+    v = r.values[0, 0]
+    assert v[17] < v[0] and v[17] < v[-1]  # cheapest near x_ref = 20.5
+
+
+# ------------------------------------------------------------------- validate
+
+
+def test_validate(solved):
+    out, _ = solved
+    res = run("validate", out, "--system", "tcl", "--rollouts", 40, "--seed", 3, "--cells", 400)
+    assert res.exit_code == 0, res.output
+    lines = (out / "validation.csv").read_text().splitlines()
+    assert lines[0] == (
+        "radius,temp,computed,mc_estimate,mc_lower,mc_upper,policy_value,optimal_value"
+    )
+    assert len(lines) == 1 + 3 * 35
+    rows = np.array([[float(c) for c in line.split(",")] for line in lines[1:]])
+    assert np.all(rows[:, 4] <= rows[:, 3]) and np.all(rows[:, 3] <= rows[:, 5])
+    assert np.all(rows[:, 6] <= rows[:, 7] + 1e-9)  # no policy beats the optimum
+    assert (out / "validation.png").is_file()
+    assert "validation on tcl" in res.stdout
+    load_result(out)  # the result is still complete
+
+
+def test_validate_other_noise_and_errors(solved, tmp_path):
+    out, _ = solved
+    res = run("validate", out, "--rollouts", 5, "--cells", 200, "--noise-sd", 0.2, "-q")
+    assert res.exit_code == 0 and res.output == ""
+    assert_fails(run("validate", tmp_path, "--rollouts", 5), "not a complete kdrc result")
+    assert_fails(run("validate", tmp_path / "none"), "no such result folder")
+
+
+# ------------------------------------------------------------------ reproduce
+
+
+def test_reproduce_reduced(tmp_path):
+    out = tmp_path / "demo"
+    res = run("reproduce", "tcl", "--out", out, "--samples", 300, "--cells", 800)
+    assert res.exit_code == 0, res.output
+    for f in (
+        "tcl.csv",
+        "paper.toml",
+        "defaults.toml",
+        "reproduce.png",
+        "summary.csv",
+        "values.csv",
+        "groundtruth.csv",
+        "metadata.json",
+    ):
+        assert (out / f).is_file(), f
+    assert "MAE" in res.stdout and "paper" in res.stdout and "defaults" in res.stdout
+    summary = (out / "summary.csv").read_text().splitlines()
+    assert summary[0].startswith("method,radius,mae,mae_in_S")
+    assert len(summary) == 1 + 2 * 3
+    paper = load_result(out / "paper")
+    assert paper.cme.kernel_.combine == "sum" and paper.cme.lambda_eff_ == 200.0
+    assert paper.radii == (0.0, 0.01, 0.05) and paper.points.shape == (35, 1)
+    defaults = load_result(out / "defaults")
+    assert defaults.cme.kernel_.combine == "product"
+    # the problem files written there solve again
+    again = run("solve", out / "paper.toml", "--out", tmp_path / "again", "-q")
+    assert again.exit_code == 0, again.output
+    assert load_result(tmp_path / "again") == paper
+    # a second run refuses the folder, and with --force keeps the user's files
+    (out / "mine.txt").write_text("keep")
+    assert_fails(run("reproduce", "tcl", "--out", out, "--samples", 50), "not empty")
+    res = run("reproduce", "tcl", "--out", out, "--samples", 60, "--cells", 200, "--force", "-q")
+    assert res.exit_code == 0, res.output
+    assert (out / "mine.txt").read_text() == "keep"
+    assert load_result(out / "paper").cme.transitions_.m == 60
+
+
+# ----------------------------------------------------------------- subprocess
+
+
+def test_entry_point_in_a_subprocess(tmp_path):
+    env = {**os.environ, "COLUMNS": "120"}
+    p = subprocess.run(
+        [sys.executable, "-m", "kdrc.cli", "solve", str(tmp_path / "none.toml"), "--out", "x"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert p.returncode == 1
+    assert p.stderr.strip().splitlines() == [
+        f"kdrc: error: {tmp_path / 'none.toml'}: problem file does not exist"
+    ]
+    v = subprocess.run(
+        [sys.executable, "-m", "kdrc.cli", "--version"], capture_output=True, text=True, env=env
+    )
+    assert v.returncode == 0 and v.stdout.startswith("kdrc ")

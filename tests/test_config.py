@@ -1,0 +1,426 @@
+"""Problem files: the issue's example as written, every key's checks, round trips."""
+
+from __future__ import annotations
+
+import dataclasses
+import textwrap
+
+import numpy as np
+import pytest
+import tomli_w
+
+from kdrc import (
+    TCL,
+    ConditionalMeanEmbedding,
+    CostProblem,
+    CubicSpline,
+    Delta,
+    Gaussian,
+    MMDBall,
+    Nominal,
+    QuadraticCost,
+    ReachAvoidProblem,
+    SafetyProblem,
+    sample_transitions,
+    write_transitions_csv,
+)
+from kdrc import ambiguity as ambiguity_module
+from kdrc.config import (
+    Config,
+    config_to_toml,
+    load_config,
+    parse_config,
+    resolve_config,
+    solve_config,
+)
+from kdrc.errors import ConfigError, DataError
+
+# The problem file of the issue, verbatim.
+EXAMPLE = """\
+[data]
+path = "tcl.csv"                 # CSV with a header row; also .npz with arrays of these names
+state = ["temp"]                 # column names of the state
+action = ["on"]                  # column names of the action
+next_state = ["temp_next"]       # column names of the next state
+
+[kernel]                         # optional; defaults are the library's recommended ones
+state = { type = "gaussian", gamma = 100.0 }
+action = { type = "delta" }
+combine = "product"
+
+[embedding]
+regularization = "auto"          # or a number
+convention = "unscaled"          # (K + λI); "paper" is (K + mλI)
+
+[problem]
+type = "safety"                  # or "cost"
+horizon = 18                     # transitions: states x_0..x_18 must stay in the safe set
+safe_set = { lower = [19.0], upper = [22.0] }
+actions = [[0.0], [1.0]]
+
+[ambiguity]
+type = "mmd-ball"                # "nominal", "mmd-ball"; more as they land
+radii = [0.0, 0.01, 0.05]
+
+[output]
+grid = { lower = [18.0], upper = [23.0], points = [35] }
+"""
+
+
+def _doc() -> dict:
+    import tomllib
+
+    return tomllib.loads(EXAMPLE)
+
+
+def _parse(doc: dict, tmp_path=None) -> Config:
+    return parse_config(doc, base_dir=tmp_path, source="problem.toml")
+
+
+def _error(doc: dict) -> str:
+    with pytest.raises(ConfigError) as info:
+        _parse(doc)
+    msg = str(info.value)
+    assert msg.startswith("problem.toml: ") and "\n" not in msg
+    return msg
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cfg")
+    tr = sample_transitions(
+        TCL(), 250, lower=[19.0], upper=[22.0], seed=1, state_names=("temp",), action_names=("on",)
+    )
+    write_transitions_csv(tr, d / "tcl.csv")
+    (d / "problem.toml").write_text(EXAMPLE)
+    return d
+
+
+def test_example_reads_as_written(data_dir):
+    cfg = load_config(data_dir / "problem.toml")
+    assert cfg.data.path == (data_dir / "tcl.csv").resolve()
+    assert cfg.data.state == ("temp",) and cfg.data.next_state == ("temp_next",)
+    k = cfg.build_kernel()
+    assert k.state == Gaussian(100.0) and k.action == Delta() and k.combine == "product"
+    cme = cfg.build_embedding()
+    assert cme.regularization == "auto" and cme.convention == "unscaled"
+    assert cme.bandwidth is None  # an explicit state kernel keeps its γ
+    prob = cfg.build_problem()
+    assert isinstance(prob, SafetyProblem) and prob.horizon == 18
+    assert prob.safe_set.lower == (19.0,) and prob.safe_set.upper == (22.0,)
+    assert prob.actions == ((0.0,), (1.0,))
+    amb = cfg.build_ambiguity()
+    assert isinstance(amb, MMDBall) and amb.radii == (0.0, 0.01, 0.05)
+    g = cfg.grid()
+    assert g.shape == (35, 1)
+    np.testing.assert_allclose(g[:, 0], np.linspace(18, 23, 35))
+
+
+def test_example_solves_and_resolves(data_dir):
+    cfg = load_config(data_dir / "problem.toml")
+    res = solve_config(cfg)
+    assert res.values.shape == (3, 19, 35)
+    resolved = resolve_config(cfg, res)
+    assert isinstance(resolved.embedding.regularization, float)
+    assert resolved.embedding.regularization == pytest.approx(res.cme.regularization_)
+    assert (
+        res.metadata["config"]["embedding"]["regularization"] == resolved.embedding.regularization
+    )
+    # the resolved file, solved again, gives the same values
+    text = config_to_toml(resolved, relative_to=data_dir)
+    (data_dir / "resolved.toml").write_text(text)
+    again = solve_config(load_config(data_dir / "resolved.toml"))
+    np.testing.assert_allclose(again.values, res.values, rtol=0, atol=1e-12)
+
+
+def test_defaults_resolve_with_output_kernel(data_dir):
+    """Library defaults (bandwidth selection) resolve to a fully explicit, re-solvable file."""
+    doc = _doc()
+    del doc["kernel"], doc["embedding"]
+    cfg = _parse(doc, data_dir)
+    assert cfg.kernel is None
+    lib = ConditionalMeanEmbedding.__dataclass_fields__
+    assert cfg.embedding.normalize == lib["normalize"].default
+    assert (cfg.embedding.bandwidth == "auto") == (lib["bandwidth"].default == "auto")
+    res = solve_config(cfg)
+    resolved = resolve_config(cfg, res)
+    assert resolved.embedding.bandwidth == "fixed"
+    again = solve_config(parse_config(tomli_w_round(resolved, data_dir), base_dir=data_dir))
+    np.testing.assert_allclose(again.values, res.values, rtol=0, atol=1e-12)
+
+
+def tomli_w_round(cfg: Config, base) -> dict:
+    import tomllib
+
+    return tomllib.loads(config_to_toml(cfg, relative_to=base))
+
+
+def test_toml_round_trip_gives_the_same_config(tmp_path):
+    cfg = _parse(_doc(), tmp_path)
+    back = parse_config(tomli_w_round(cfg, tmp_path), base_dir=tmp_path, source="problem.toml")
+    assert back == cfg
+
+
+def test_paths_are_relative_to_the_problem_file(tmp_path):
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    (sub / "p.toml").write_text(EXAMPLE)
+    assert load_config(sub / "p.toml").data.path == (sub / "tcl.csv").resolve()
+    doc = _doc()
+    doc["data"]["path"] = str(tmp_path / "abs.csv")
+    assert _parse(doc, sub).data.path == tmp_path / "abs.csv"
+
+
+def test_defaults_without_optional_sections(tmp_path):
+    doc = _doc()
+    for s in ("kernel", "embedding", "ambiguity", "output"):
+        del doc[s]
+    del doc["data"]["next_state"]
+    cfg = _parse(doc, tmp_path)
+    assert cfg.data.next_state == ("temp_next",)
+    assert isinstance(cfg.build_ambiguity(), Nominal)
+    assert cfg.embedding.regularization == "auto"
+    # default grid: S widened by a third of its width on each side, 35 points
+    np.testing.assert_allclose(cfg.grid()[:, 0], np.linspace(18, 23, 35))
+
+
+def test_paper_kernel(tmp_path):
+    doc = _doc()
+    doc["kernel"] = {
+        "state": {"type": "gaussian", "length_scale": 0.1},
+        "action": {"type": "cubic-spline"},
+        "combine": "sum",
+    }
+    doc["embedding"] = {"regularization": 200, "convention": "paper", "normalize": False}
+    cfg = _parse(doc, tmp_path)
+    k = cfg.build_kernel()
+    assert k.action == CubicSpline() and k.combine == "sum"
+    assert k.state.gamma == pytest.approx(50.0)
+    cme = cfg.build_embedding()
+    assert cme.regularization == 200.0 and cme.convention == "paper" and not cme.normalize
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragments"),
+    [
+        (lambda d: d.update(extra={}), ["unknown key 'extra'", "data", "problem"]),
+        (lambda d: d["problem"].update(horizn=3), ["'problem.horizn'", "horizon", "safe_set"]),
+        (lambda d: d["data"].update(columns=[]), ["'data.columns'", "next_state"]),
+        (lambda d: d["kernel"].update(kind="x"), ["'kernel.kind'", "combine"]),
+        (lambda d: d["embedding"].update(lam=1.0), ["'embedding.lam'", "regularization"]),
+        (lambda d: d["ambiguity"].update(eps=[0.1]), ["'ambiguity.eps'", "radii"]),
+        (lambda d: d["output"]["grid"].update(n=3), ["'output.grid.n'", "points"]),
+        (lambda d: d["problem"].update(target={}), ["'problem.target'", "safe_set"]),
+    ],
+)
+def test_unknown_keys_name_the_key_and_what_is_allowed(edit, fragments):
+    doc = _doc()
+    edit(doc)
+    msg = _error(doc)
+    for f in fragments:
+        assert f in msg, (f, msg)
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragments"),
+    [
+        (lambda d: d["problem"].update(horizon="18"), ["problem.horizon", "integer", "string"]),
+        (lambda d: d["problem"].update(horizon=0), ["problem.horizon", ">= 1"]),
+        (lambda d: d["problem"].update(horizon=1.5), ["problem.horizon", "integer"]),
+        (lambda d: d["problem"].update(type="reach"), ["problem.type", "'safety'", "'cost'"]),
+        (lambda d: d["ambiguity"].update(radii=0.1), ["ambiguity.radii", "list"]),
+        (lambda d: d["ambiguity"].update(radii=["a"]), ["ambiguity.radii[0]", "number"]),
+        (lambda d: d["ambiguity"].update(type="ball"), ["ambiguity.type", "'mmd-ball'"]),
+        (lambda d: d["embedding"].update(regularization="big"), ["embedding.regularization"]),
+        (lambda d: d["embedding"].update(regularization=-1.0), ["embedding.regularization"]),
+        (lambda d: d["embedding"].update(normalize="yes"), ["embedding.normalize", "true"]),
+        (lambda d: d["embedding"].update(convention="theorem"), ["embedding.convention"]),
+        (lambda d: d["kernel"]["state"].update(gamma="x"), ["kernel.state.gamma", "number"]),
+        (lambda d: d["kernel"]["state"].update(type="rbf"), ["kernel.state.type", "'gaussian'"]),
+        (lambda d: d["kernel"]["state"].update(width=1.0), ["kernel.state", "width"]),
+        (lambda d: d["kernel"].update(combine="mul"), ["kernel.combine", "'product'"]),
+        (lambda d: d["kernel"].update(state="gaussian"), ["kernel.state", "table"]),
+        (lambda d: d["data"].update(state="temp", path=3), ["data.path", "string"]),
+        (lambda d: d["data"].update(state=[1]), ["data.state[0]", "column name"]),
+        (lambda d: d["problem"]["safe_set"].update(lower=["a"]), ["safe_set.lower[0]"]),
+        (lambda d: d["problem"].update(actions="on"), ["problem.actions", "list"]),
+        (lambda d: d["problem"].update(actions=[[0.0], [0.0]]), ["problem.actions", "repeat"]),
+        (lambda d: d["output"]["grid"].update(points=[0]), ["output.grid.points[0]", ">= 1"]),
+        (lambda d: d["output"].update(grid=[1]), ["output.grid", "table"]),
+        (lambda d: d.pop("problem"), ["[problem]", "missing"]),
+        (lambda d: d["problem"].pop("safe_set"), ["problem.safe_set", "missing"]),
+    ],
+)
+def test_wrong_types_name_the_key(edit, fragments):
+    doc = _doc()
+    edit(doc)
+    msg = _error(doc)
+    for f in fragments:
+        assert f in msg, (f, msg)
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragments"),
+    [
+        (
+            lambda d: d["problem"].update(safe_set={"lower": [19.0, 0.0], "upper": [22.0, 1.0]}),
+            ["problem.safe_set.lower", "dimension 2", "data.state", "1 column"],
+        ),
+        (
+            lambda d: d["output"]["grid"].update(lower=[18.0, 0.0]),
+            ["output.grid.lower", "dimension 2", "1 column"],
+        ),
+        (
+            lambda d: d["output"]["grid"].update(points=[35, 3]),
+            ["output.grid.points", "dimension 2"],
+        ),
+        (
+            lambda d: d["data"].update(state=["temp", "on"], next_state=["a", "b"]),
+            ["problem.safe_set.lower", "dimension 1", "2 column"],
+        ),
+        (
+            lambda d: d["problem"].update(actions=[[0.0], [1.0, 0.0]]),
+            ["problem.actions[1]", "length 2", "data.action", "1 column"],
+        ),
+        (
+            lambda d: d["problem"].update(safe_set={"lower": [22.0], "upper": [19.0]}),
+            ["problem.safe_set", "empty", "22.0 > upper[0] = 19.0"],
+        ),
+        (
+            lambda d: d["ambiguity"].update(radii=[0.0, -0.01]),
+            ["ambiguity.radii[1]", ">= 0", "-0.01"],
+        ),
+        (
+            lambda d: d["kernel"]["state"].update(gamma=[1.0, 2.0]),
+            ["kernel.state.gamma", "2"],
+        ),
+        (
+            lambda d: d["output"]["grid"].update(lower=[24.0]),
+            ["output.grid", "lower[0] = 24.0 > upper[0] = 23.0"],
+        ),
+    ],
+)
+def test_dimension_and_value_errors(edit, fragments):
+    doc = _doc()
+    edit(doc)
+    msg = _error(doc)
+    for f in fragments:
+        assert f in msg, (f, msg)
+
+
+def test_invalid_toml_and_missing_file(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("[data\npath = 1\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: invalid TOML.*line 1"):
+        load_config(p)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "none.toml")
+
+
+def test_missing_data_file_is_named(tmp_path):
+    (tmp_path / "p.toml").write_text(EXAMPLE)
+    cfg = load_config(tmp_path / "p.toml")
+    with pytest.raises(DataError, match=r"tcl.csv: data file does not exist"):
+        cfg.load_data()
+
+
+def test_data_dimension_checked_against_the_problem(tmp_path):
+    S = np.random.default_rng(0).random((10, 2))
+    np.savez(tmp_path / "d.npz", temp=S, on=np.zeros(10), temp_next=S)
+    doc = _doc()
+    doc["data"]["path"] = "d.npz"
+    cfg = _parse(doc, tmp_path)
+    with pytest.raises(
+        ConfigError, match=r"d.npz: the data's states have dimension 2.*dimension 1"
+    ):
+        cfg.load_data()
+
+
+def test_cost_problem_keys():
+    doc = _doc()
+    del doc["output"]
+    doc["problem"] = {
+        "type": "cost",
+        "horizon": 5,
+        "actions": [0.0, 1.0],  # a flat list is fine for 1-D actions
+        "x_ref": [20.5],
+        "Q": 2.0,
+        "R": [[0.1]],
+        "terminal_Q": [10.0],
+    }
+    cfg = _parse(doc)
+    prob = cfg.build_problem()
+    assert isinstance(prob, CostProblem)
+    assert isinstance(prob.stage_cost, QuadraticCost) and prob.stage_cost.Q == ((2.0,),)
+    assert prob.stage_cost.R == ((0.1,),)
+    assert prob.terminal_cost.Q == ((10.0,),) and prob.terminal_cost.x_ref == (20.5,)
+    np.testing.assert_allclose(prob.stage(np.array([[21.5]]), [1.0]), [2.0 + 0.1])
+    np.testing.assert_allclose(prob.terminal(np.array([[20.0]])), [2.5])
+    # no output grid given: it comes from the data's range when solving
+    assert cfg.grid().size == 0
+    doc["problem"]["Q"] = [[1.0, 0.0]]
+    assert "problem.Q" in _error(doc)
+    doc["problem"]["Q"] = 1.0
+    doc["problem"]["x_ref"] = [1.0, 2.0]
+    assert "problem.x_ref" in _error(doc)
+    doc["problem"]["x_ref"] = [20.5]
+    doc["problem"]["safe_set"] = {"lower": [19.0], "upper": [22.0]}
+    assert "unknown key 'problem.safe_set'" in _error(doc)
+
+
+def test_reach_avoid_problem():
+    doc = _doc()
+    doc["problem"]["type"] = "reach-avoid"
+    doc["problem"]["target"] = {"lower": [20.0], "upper": [21.0]}
+    prob = _parse(doc).build_problem()
+    assert isinstance(prob, ReachAvoidProblem) and prob.target.lower == (20.0,)
+    doc["problem"]["target"] = {"lower": [18.0], "upper": [21.0]}
+    assert "inside problem.safe_set" in _error(doc)
+    del doc["problem"]["target"]
+    assert "problem.target" in _error(doc)
+
+
+def test_mmd_norm_table():
+    doc = _doc()
+    doc["ambiguity"]["norm"] = {"kernel": {"type": "gaussian", "gamma": 5.0}, "regularization": 2}
+    amb = _parse(doc).build_ambiguity()
+    assert amb.norm.kernel == Gaussian(5.0) and amb.norm.regularization == 2.0
+    doc["ambiguity"]["norm"] = {"kernel": {"type": "gaussian"}, "points": [1.0]}
+    assert "ambiguity.norm.points" in _error(doc)
+
+
+def test_ambiguity_table_is_extensible(monkeypatch):
+    @dataclasses.dataclass(frozen=True)
+    class Moment:
+        b: float = 0.1
+        c: float = 1.5
+        name: str = dataclasses.field(default="moment", init=False)
+
+        @property
+        def radii(self):
+            return (0.0,)
+
+    monkeypatch.setitem(ambiguity_module.AMBIGUITY_SETS, "moment", Moment)
+    doc = _doc()
+    doc["ambiguity"] = {"type": "moment", "b": 0.2, "c": 2.0}
+    amb = _parse(doc).build_ambiguity()
+    assert isinstance(amb, Moment) and (amb.b, amb.c) == (0.2, 2.0)
+    doc["ambiguity"] = {"type": "moment", "radii": [0.1]}
+    msg = _error(doc)
+    assert "'ambiguity.radii'" in msg and "b, c" in msg
+    doc["ambiguity"] = {"type": "nope"}
+    assert "'moment'" in _error(doc)
+
+
+def test_config_is_frozen():
+    cfg = _parse(_doc())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.problem.horizon = 3  # type: ignore[misc]
+
+
+def test_data_config_written_relative(tmp_path):
+    cfg = _parse(_doc(), tmp_path)
+    text = config_to_toml(cfg, relative_to=tmp_path / "out")
+    assert 'path = "../tcl.csv"' in text
+    assert tomli_w.dumps({"a": 1})  # tomli_w is what writes problem files
+    assert textwrap.dedent(text)
