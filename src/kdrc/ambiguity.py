@@ -21,6 +21,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from ._validation import nonnegative
+from .calibration import bootstrap_radius, check_confidence
 from .embedding import ConditionalMeanEmbedding
 from .errors import InputError, ShapeError
 from .rkhs import RKHSNorm
@@ -48,14 +49,39 @@ class AmbiguitySet(Protocol):
     @property
     def radii(self) -> tuple[float, ...]: ...
 
-    def bind(self, cme: ConditionalMeanEmbedding) -> BoundAmbiguity: ...
+    def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> BoundAmbiguity: ...
 
 
-def _radii(radii) -> tuple[float, ...]:
+def _radii(radii) -> tuple[float, ...] | str:
+    if isinstance(radii, str):
+        if radii != "auto":
+            raise InputError(f"radii must be a list of numbers >= 0 or 'auto', got {radii!r}")
+        return radii
     r = tuple(nonnegative(x, "radius ε") for x in np.atleast_1d(np.asarray(radii, dtype=float)))
     if not r:
         raise InputError("give at least one radius")
     return r
+
+
+def resolve_radii(spec, cme: ConditionalMeanEmbedding, actions) -> tuple[tuple[float, ...], object]:
+    """The radii of ``spec``; ``"auto"`` is calibrated by the bootstrap of the CME error.
+
+    Returns the radii and the :class:`~kdrc.calibration.RadiusCalibration` (or None).
+    """
+    if spec.radii != "auto":
+        return tuple(spec.radii), None
+    if actions is None:
+        raise InputError("radii = 'auto' needs the problem's actions")
+    cal = bootstrap_radius(
+        cme, actions, confidence=spec.confidence, replicates=spec.replicates, seed=spec.seed
+    )
+    return (cal.radius,), cal
+
+
+def _check_calibration(spec) -> None:
+    check_confidence(spec.confidence)
+    if int(spec.replicates) != spec.replicates or spec.replicates < 2:
+        raise InputError(f"replicates must be an integer >= 2, got {spec.replicates!r}")
 
 
 def _check(values: np.ndarray, gram: np.ndarray, R: int) -> np.ndarray:
@@ -77,7 +103,7 @@ class Nominal:
     def radii(self) -> tuple[float, ...]:
         return (0.0,)
 
-    def bind(self, cme: ConditionalMeanEmbedding) -> _BoundNominal:
+    def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundNominal:
         return _BoundNominal(cme)
 
 
@@ -102,21 +128,28 @@ class MMDBall:
 
     Parameters
     ----------
-    radii : sequence of float
-        ε ≥ 0 values, all solved in one pass.
+    radii : sequence of float, or "auto"
+        ε ≥ 0 values, all solved in one pass; ``"auto"``: one radius, the
+        bootstrap (1 − δ) quantile of the CME's error (:mod:`kdrc.calibration`).
+    confidence, replicates, seed
+        1 − δ, bootstrap resamples and seed of the ``"auto"`` radius.
     norm : RKHSNorm, optional
         How ‖f‖_H is estimated (kernel, points, λ'); defaults to the
         embedding's output kernel at the data's next states with λ' = λ_eff.
     """
 
-    radii: tuple[float, ...] = (0.0, 0.01, 0.05)
+    radii: tuple[float, ...] | str = (0.0, 0.01, 0.05)
     norm: RKHSNorm | None = None
+    confidence: float = 0.95
+    replicates: int = 100
+    seed: int = 0
     name: str = field(default="mmd-ball", init=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "radii", _radii(self.radii))
+        _check_calibration(self)
 
-    def bind(self, cme: ConditionalMeanEmbedding) -> _BoundMMDBall:
+    def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundMMDBall:
         spec = self.norm or RKHSNorm()
         if spec.points is not None:
             raise InputError(
@@ -129,7 +162,8 @@ class MMDBall:
             cme.lambda_eff_,
             approximation=cme.approximation,
         )
-        return _BoundMMDBall(cme, self.radii, norm)
+        radii, cal = resolve_radii(self, cme, actions)
+        return _BoundMMDBall(cme, radii, norm, cal)
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,6 +171,7 @@ class _BoundMMDBall:
     cme: ConditionalMeanEmbedding
     radii: tuple[float, ...]
     norm: RKHSNorm
+    calibration: object = None
 
     def worst_case(self, values, gram, actions, sense: Sense) -> np.ndarray:
         V = _check(values, gram, len(self.radii))

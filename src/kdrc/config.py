@@ -551,6 +551,8 @@ def _parse_ambiguity(ctx: _Ctx, d: Mapping) -> AmbiguityConfig:
         reader = _AMBIGUITY_TABLES.get((t, k))
         if reader is not None:
             params.append((k, reader(ctx, d[k], f"ambiguity.{k}")))
+        elif k == "radii" and d[k] == "auto":
+            params.append((k, "auto"))
         elif k == "radii":
             radii = _numbers(ctx, d[k], "ambiguity.radii")
             for i, r in enumerate(radii):

@@ -267,7 +267,7 @@ def solve(
         raise InputError(f"unknown problem type {type(problem).__name__}")
     _check_compatible(problem, cme)
     ambiguity = ambiguity or Nominal()
-    bound = ambiguity.bind(cme)
+    bound = ambiguity.bind(cme, problem.action_array)
     tr = cme.transitions_
     m, N, R = tr.m, problem.horizon, len(bound.radii)
     P = np.empty((0, tr.state_dim)) if points is None else as_matrix(points, "points", tr.state_dim)
@@ -311,6 +311,11 @@ def solve(
         policy_index=np.ascontiguousarray(pol.transpose(2, 0, 1)),
         bound=bound,
         metadata={
+            **(
+                {"radius_calibration": bound.calibration.to_dict()}
+                if getattr(bound, "calibration", None) is not None
+                else {}
+            ),
             "kdrc_version": __version__,
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
             "solve_seconds": round(time.perf_counter() - t0, 6),
