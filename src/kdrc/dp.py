@@ -90,9 +90,12 @@ def bellman_step(
         W = terms.stage_cost[:, :, None] + bound.worst_case(v_next, gram, actions, "sup")
         idx = np.argmin(W, axis=1)
         return np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :], idx
-    W = np.clip(bound.worst_case(v_next, gram, actions, "inf"), 0.0, 1.0)
+    # Decide on the unclipped bound and clip only the value: clipping is monotone, so the
+    # value is the same, but a bound below 0 for every action still ranks the actions
+    # (otherwise the tie would pick the first action whatever the data say).
+    W = bound.worst_case(v_next, gram, actions, "inf")
     idx = np.argmax(W, axis=1)
-    best = np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :]
+    best = np.clip(np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :], 0.0, 1.0)
     if isinstance(problem, ReachAvoidProblem):
         go_on = (terms.inside & ~terms.target)[:, None]
         return np.where(terms.target[:, None], 1.0, np.where(go_on, best, 0.0)), idx

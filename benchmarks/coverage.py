@@ -1,0 +1,110 @@
+"""Measured coverage of the robust promise (issue: robustness that can be trusted).
+
+For the TCL with a known noise law, draw K independent data sets; on each, fit
+the embedding, calibrate the radius by the bootstrap (radii = "auto",
+confidence 1 − δ), and solve with each ambiguity set.  For every (data set,
+grid point in S) pair, compare the robust safety value with the *true* safety
+probability of the policy it returned (exact grid DP of that policy).  Report
+per method:
+
+* coverage — the fraction of pairs where robust value <= true value of its policy
+  (the robust promise; nominal is expected to fail it often),
+* gap — the mean of (optimal true value − robust value): how conservative,
+* value — the mean robust value (a method that always says 0 covers trivially),
+* policy loss — mean (optimal true value − true value of the returned policy).
+
+Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy import stats
+from threadpoolctl import threadpool_limits
+
+import kdrc
+from kdrc.ambiguity import AMBIGUITY_SETS
+from kdrc.groundtruth import grid_dp
+
+
+def methods(confidence: float, replicates: int, seed: int) -> dict[str, object]:
+    """The ambiguity sets compared; each robust one at the bootstrap radius."""
+    out: dict[str, object] = {"nominal": kdrc.Nominal()}
+    common = dict(radii="auto", confidence=confidence, replicates=replicates, seed=seed)
+    out["mmd-ball"] = kdrc.MMDBall(**common)
+    if "mmd-support" in AMBIGUITY_SETS:
+        out["mmd-support"] = AMBIGUITY_SETS["mmd-support"](**common)
+    if "moment" in AMBIGUITY_SETS:
+        out["moment (b=0.1, c=1.5)"] = AMBIGUITY_SETS["moment"](b=0.1, c=1.5)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--datasets", type=int, default=20, help="K independent data sets")
+    p.add_argument("--samples", type=int, default=1000, help="m transitions per data set")
+    p.add_argument("--noise-sd", type=float, default=0.4)
+    p.add_argument("--horizon", type=int, default=18)
+    p.add_argument("--confidence", type=float, default=0.95)
+    p.add_argument("--replicates", type=int, default=50)
+    p.add_argument("--cells", type=int, default=2000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args()
+
+    system = kdrc.TCL(noise=stats.norm(0.0, args.noise_sd))
+    problem = kdrc.SafetyProblem(
+        horizon=args.horizon, actions=[[0.0], [1.0]], safe_set=kdrc.Box((19.0,), (22.0,))
+    )
+    grid = np.linspace(18.0, 23.0, 35)[:, None]
+    inside = problem.safe_set.contains(grid)
+    xs = grid[inside]
+    t0 = time.perf_counter()
+    with threadpool_limits(args.threads):
+        optimum = grid_dp(system, problem, 19.0, 22.0, cells=args.cells).value(xs)
+        rows: dict[str, list] = {}
+        radii = []
+        for k in range(args.datasets):
+            data = kdrc.sample_transitions(
+                system, args.samples, lower=[19], upper=[22], seed=args.seed + 1000 + k
+            )
+            cme = kdrc.ConditionalMeanEmbedding(
+                kdrc.StateActionKernel(kdrc.Gaussian(100.0), kdrc.Delta())
+            ).fit(data)
+            for name, amb in methods(args.confidence, args.replicates, args.seed + k).items():
+                res = kdrc.solve(problem, cme, amb, points=grid)
+                robust = res.values[0, 0][inside]
+                truth = grid_dp(
+                    system, problem, 19.0, 22.0, cells=args.cells, policy=res.policy_fn()
+                ).value(xs)
+                rows.setdefault(name, []).append((robust, truth))
+                if "radius_calibration" in res.metadata and name == "mmd-ball":
+                    radii.append(res.radii[0])
+    elapsed = time.perf_counter() - t0
+
+    print(
+        f"TCL, noise N(0, {args.noise_sd}²), horizon {args.horizon}, m = {args.samples}, "
+        f"K = {args.datasets} data sets, {int(inside.sum())} grid points in S, "
+        f"confidence {args.confidence} ({args.replicates} bootstrap replicates); "
+        f"bootstrap radius ε: median {np.median(radii):.3f} (range {min(radii):.3f}–"
+        f"{max(radii):.3f}); {elapsed:.0f} s"
+    )
+    print()
+    print("| method | coverage | mean robust value | mean gap to optimum | mean policy loss |")
+    print("|---|---|---|---|---|")
+    for name, pairs in rows.items():
+        robust = np.concatenate([r for r, _ in pairs])
+        truth = np.concatenate([t for _, t in pairs])
+        opt = np.tile(optimum, len(pairs))
+        cover = np.mean(robust <= truth + 1e-9)
+        print(
+            f"| {name} | {cover:.3f} | {robust.mean():.3f} | {np.mean(opt - robust):.3f} | "
+            f"{np.mean(opt - truth):.4f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
