@@ -205,3 +205,23 @@ def test_pair_gram_blocks_match_direct():
     k = StateActionKernel(Gaussian(3.0), CubicSpline(), "sum")
     direct = k.matrix(tr.states, tr.actions, tr.states, tr.actions)
     np.testing.assert_allclose(_pair_gram(k, tr.states, tr.actions, max_bytes=8 * 120 * 7), direct)
+
+
+def test_rank_revealing_exact_path_matches_dense_cholesky():
+    """The default factorisation is exact to its stated relative tolerance (1e-8)."""
+    from kdrc import MMDBall, SafetyProblem, solve
+    from kdrc.problems import Box
+
+    _, tr = _tcl_data(1500)
+    k = StateActionKernel(Gaussian(100.0), CubicSpline(), "sum")
+    fast = ConditionalMeanEmbedding(k, 1.0, bandwidth=None).fit(tr)
+    dense = ConditionalMeanEmbedding(k, 1.0, bandwidth=None, factorization="dense").fit(tr)
+    assert fast.rank_ is not None and fast.rank_ < tr.m // 4 and dense.rank_ is None
+    q = np.linspace(19, 22, 7)[:, None]
+    v = np.random.default_rng(0).random((tr.m, 3))
+    e_fast, e_dense = fast.expect(v, q, [[0.0], [1.0]]), dense.expect(v, q, [[0.0], [1.0]])
+    np.testing.assert_allclose(e_fast, e_dense, rtol=1e-6, atol=1e-7)
+    problem = SafetyProblem(horizon=5, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
+    a = solve(problem, fast, MMDBall((0.0, 0.01)), points=q).values
+    b = solve(problem, dense, MMDBall((0.0, 0.01)), points=q).values
+    np.testing.assert_allclose(a, b, atol=1e-6)

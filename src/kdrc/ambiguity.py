@@ -161,6 +161,7 @@ class MMDBall:
             cme.output_kernel_,
             cme.lambda_eff_,
             approximation=cme.approximation,
+            dense=cme.factorization == "dense",
         )
         radii, cal = resolve_radii(self, cme, actions)
         return _BoundMMDBall(cme, radii, norm, cal)

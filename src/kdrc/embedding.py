@@ -33,7 +33,13 @@ from .kernels import (
     StateActionKernel,
     row_blocks,
 )
-from .lowrank import DenseSolver, LowRankSolver, PairKernel, factorize_kernel
+from .lowrank import (
+    DEFAULT_MAX_RANK_FRACTION,
+    DenseSolver,
+    LowRankSolver,
+    PairKernel,
+    factorize_kernel,
+)
 
 Convention = Literal["unscaled", "paper"]
 
@@ -322,6 +328,10 @@ class ConditionalMeanEmbedding:
         Size of the random subsample used by the automatic selection.
     seed : int
         Seed of the subsample.
+    factorization : {"auto", "dense"}
+        Exact path only.  ``"auto"``: rank-revealing pivoted Cholesky, exact to a
+        relative 1e-8 (:mod:`kdrc.lowrank`), dense Cholesky when the numerical
+        rank is large; ``"dense"``: always the dense Cholesky (O(m³)).
     approximation : Nystrom or RandomFourier, optional
         Low-rank path (see :mod:`kdrc.features`): O(m r) memory, no m × m array
         is formed anywhere (embedding, RKHS norm, DP).  None: the exact path.
@@ -356,6 +366,7 @@ class ConditionalMeanEmbedding:
     selection_subsample: int = 1000
     seed: int = 0
     approximation: Approximation | None = None
+    factorization: Literal["auto", "dense"] = "auto"
     _factor: BlockCholesky | FeatureCME | None = field(default=None, init=False, repr=False)
 
     # -- fitting
@@ -368,6 +379,8 @@ class ConditionalMeanEmbedding:
                     f"regularization must be a number > 0 or 'auto', got {self.regularization!r}"
                 )
             positive(self.regularization, "regularization λ")
+        if self.factorization not in ("auto", "dense"):
+            raise InputError(f"factorization must be 'auto' or 'dense', got {self.factorization!r}")
         if self.bandwidth not in (None, "auto"):
             raise InputError(f"bandwidth must be 'auto' or None, got {self.bandwidth!r}")
 
@@ -443,6 +456,9 @@ class ConditionalMeanEmbedding:
                 Z[ix],
                 lam_eff,
                 lambda ix=ix: _pair_gram(kernel, X[ix], A[ix]),
+                max_rank_fraction=0.0
+                if self.factorization == "dense"
+                else DEFAULT_MAX_RANK_FRACTION,
                 what="state-action Gram",
             )
             for ix in (groups or [slice(None)])

@@ -17,7 +17,7 @@ from .embedding import state_gram
 from .errors import NotFittedError, ShapeError
 from .features import Approximation, fit_feature_map
 from .kernels import Kernel
-from .lowrank import DenseSolver, LowRankSolver, factorize_kernel
+from .lowrank import DEFAULT_MAX_RANK_FRACTION, DenseSolver, LowRankSolver, factorize_kernel
 
 
 @dataclass
@@ -45,11 +45,14 @@ class RKHSNorm:
         kernel: Kernel | None = None,
         regularization: float | None = None,
         approximation: Approximation | None = None,
+        dense: bool = False,
     ) -> RKHSNorm:
         """Factorise ``K' + λ'I`` once; arguments fill in what the spec left open.
 
         With ``approximation`` (Nyström or random Fourier features Ψ of the kernel
-        at the points), ``K' ≈ ΨΨᵀ`` and no k × k array is formed.
+        at the points), ``K' ≈ ΨΨᵀ`` and no k × k array is formed.  ``dense``
+        forces the dense Cholesky factorisation (otherwise rank-revealing, exact to
+        a relative 1e-8, see :mod:`kdrc.lowrank`).
         """
         k = self.kernel or kernel
         P = self.points if self.points is not None else points
@@ -64,7 +67,12 @@ class RKHSNorm:
             self._factor = LowRankSolver.from_factor(F, lam)
         else:
             self._factor = factorize_kernel(
-                k, P, lam, lambda: state_gram(k, P, P), what="RKHS-norm Gram"
+                k,
+                P,
+                lam,
+                lambda: state_gram(k, P, P),
+                max_rank_fraction=0.0 if dense else DEFAULT_MAX_RANK_FRACTION,
+                what="RKHS-norm Gram",
             )
         return self
 
