@@ -24,6 +24,8 @@ from .errors import (
     ResultError,
     ShapeError,
 )
+from .features import Nystrom, RandomFourier
+from .groundtruth import grid_dp, grid_dp_nd, monte_carlo, tensor_grid
 from .io import read_transitions, write_transitions_csv
 from .kernels import (
     CubicSpline,
@@ -37,9 +39,22 @@ from .kernels import (
 from .problems import Box, CostProblem, Predicate, QuadraticCost, ReachAvoidProblem, SafetyProblem
 from .results import load_result, results_equal, save_result
 from .rkhs import RKHSNorm
-from .systems import TCL, AdditiveNoiseSystem, authors_tcl_noise, sample_transitions
+from .systems import (
+    CWH,
+    SYSTEMS,
+    TCL,
+    AdditiveNoiseSystem,
+    DiagonalGaussian,
+    DoubleIntegrator,
+    SystemSpec,
+    TransitionSampler,
+    authors_tcl_noise,
+    sample_transitions,
+)
 
 __all__ = [
+    "CWH",
+    "SYSTEMS",
     "TCL",
     "AdditiveNoiseSystem",
     "Box",
@@ -51,6 +66,8 @@ __all__ = [
     "DPResult",
     "DataError",
     "Delta",
+    "DiagonalGaussian",
+    "DoubleIntegrator",
     "Gaussian",
     "InputError",
     "KdrcError",
@@ -61,26 +78,34 @@ __all__ = [
     "Nominal",
     "NotFittedError",
     "NumericalError",
+    "Nystrom",
     "Predicate",
     "QuadraticCost",
     "RKHSNorm",
+    "RandomFourier",
     "ReachAvoidProblem",
     "ResultError",
     "SafetyProblem",
     "ShapeError",
     "StateActionKernel",
+    "SystemSpec",
+    "TransitionSampler",
     "Transitions",
     "__version__",
     "authors_tcl_noise",
+    "grid_dp",
+    "grid_dp_nd",
     "load_config",
     "load_result",
     "mean_embedding",
     "mmd",
+    "monte_carlo",
     "read_transitions",
     "results_equal",
     "sample_transitions",
     "save_result",
     "solve",
     "solve_config",
+    "tensor_grid",
     "write_transitions_csv",
 ]
