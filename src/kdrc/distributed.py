@@ -61,7 +61,7 @@ from threadpoolctl import threadpool_info, threadpool_limits
 from ._validation import as_matrix
 from .ambiguity import MMDBall, Nominal
 from .data import Transitions
-from .dp import DPResult, bellman_step, solve, stage_terms, terminal_values
+from .dp import DPResult, solve
 from .embedding import ConditionalMeanEmbedding
 from .errors import InputError, KdrcError, ShapeError
 from .kernels import Delta, Gaussian, StateActionKernel
@@ -518,21 +518,8 @@ def _evaluate_block(
     res = shared.result if isinstance(shared, _SharedResult) else shared
     _STATS["blocks"] += 1
     _STATS["factor_ids"].add(id(getattr(res.cme, "_factor", None)))
-    R = len(res.radii)
     with threadpool_limits(limits=threads):
-        terms = stage_terms(res.problem, X)
-        if stage == res.horizon:
-            v = terminal_values(res.problem, X, terms)
-            return np.repeat(v[:, None], R, 1), np.zeros((X.shape[0], R), dtype=np.int64)
-        gram = res.cme.query_gram(X)
-        return bellman_step(
-            res.problem,
-            res.bound,
-            res.sample_values[stage + 1],
-            gram,
-            res.problem.action_array,
-            terms,
-        )
+        return res.evaluate(X, stage)
 
 
 def evaluate(

@@ -165,33 +165,52 @@ class DPResult:
             raise InputError(f"radius {radius} was not solved; solved radii: {list(self.radii)}")
         return hits[0]
 
-    def _step_at(self, stage: int, states) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def evaluate(
+        self, states, stage: int = 0, *, max_bytes: int = 256 * 2**20
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Values and policy indices at ``states`` and ``stage``, all radii at once.
+
+        The query Gram is built in row blocks of at most ``max_bytes``, so any
+        number of states can be evaluated in bounded memory.
+
+        Returns
+        -------
+        values : (n, R) array
+        policy_index : (n, R) int array (zeros at the terminal stage)
+        """
         N = self.horizon
         if isinstance(stage, bool) or int(stage) != stage or not 0 <= stage <= N:
             raise InputError(f"stage must be an integer in 0..{N}, got {stage!r}")
         X = as_matrix(states, "states", self.cme.transitions_.state_dim)
         terms = stage_terms(self.problem, X)
+        R = len(self.radii)
         if stage == N:
             v = terminal_values(self.problem, X, terms)
-            return (
-                X,
-                np.repeat(v[:, None], len(self.radii), 1),
-                np.zeros((X.shape[0], len(self.radii)), int),
+            return np.repeat(v[:, None], R, 1), np.zeros((X.shape[0], R), dtype=np.int64)
+        vals = np.empty((X.shape[0], R))
+        idx = np.empty((X.shape[0], R), dtype=np.int64)
+        per_row = max(1, self.cme.query_bytes(1))
+        step = max(1, int(max_bytes // per_row))
+        for start in range(0, X.shape[0], step):
+            sl = slice(start, min(start + step, X.shape[0]))
+            vals[sl], idx[sl] = bellman_step(
+                self.problem,
+                self.bound,
+                self.sample_values[stage + 1],
+                self.cme.query_gram(X[sl]),
+                self.problem.action_array,
+                StageTerms(
+                    *(
+                        None if a is None else a[sl]
+                        for a in (terms.inside, terms.target, terms.stage_cost)
+                    )
+                ),
             )
-        gram = self.cme.query_gram(X)
-        vals, idx = bellman_step(
-            self.problem,
-            self.bound,
-            self.sample_values[stage + 1],
-            gram,
-            self.problem.action_array,
-            terms,
-        )
-        return X, vals, idx
+        return vals, idx
 
     def value(self, states, stage: int = 0, *, radius: float | None = None) -> np.ndarray:
         """Value at ``states`` and ``stage``: (n, R), or (n,) for one ``radius``."""
-        _, vals, _ = self._step_at(stage, states)
+        vals, _ = self.evaluate(states, stage)
         return vals if radius is None else vals[:, self._radius_index(radius, None)]
 
     def policy(
@@ -200,7 +219,7 @@ class DPResult:
         """Actions of the Markov deterministic policy at ``stage`` (0..N-1): (n, p)."""
         if not 0 <= int(stage) < self.horizon:
             raise InputError(f"policy stage must be in 0..{self.horizon - 1}, got {stage!r}")
-        _, _, idx = self._step_at(stage, states)
+        _, idx = self.evaluate(states, stage)
         return self.problem.action_array[idx[:, self._radius_index(radius, radius_index)]]
 
     # -- persistence and figures (implemented in kdrc.results and kdrc.plots)
