@@ -203,14 +203,17 @@ def main() -> None:
     )
     p.add_argument("--socks-samples", type=int, default=7000)
     args = p.parse_args()
-    lines = [f"kdrc scale benchmark, {os.cpu_count()} cores, BLAS threads {args.threads}", ""]
-    lines += exact_vs_lowrank(args.threads) + [""]
-    lines += lowrank_growth(args.max_m, args.threads) + [""]
+    print(f"kdrc scale benchmark, {os.cpu_count()} cores, BLAS threads {args.threads}\n")
+    sections = [
+        lambda: exact_vs_lowrank(args.threads),
+        lambda: lowrank_growth(args.max_m, args.threads),
+    ]
     if not args.skip_dask:
-        lines += dask_rows() + [""]
+        sections.append(dask_rows)
     if not args.skip_socks:
-        lines += socks_rows(args.socks_venv, args.socks_samples, args.threads)
-    print("\n".join(lines))
+        sections.append(lambda: socks_rows(args.socks_venv, args.socks_samples, args.threads))
+    for section in sections:
+        print("\n".join(section()) + "\n", flush=True)
 
 
 if __name__ == "__main__":
