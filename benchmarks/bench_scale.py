@@ -119,7 +119,8 @@ def dask_rows() -> list[str]:
     for r in rows:
         out.append(
             f"   {r['job']:<52} serial {r['serial_1thread_s']:6.2f} s  "
-            f"dask {r['dask_warm_s']:6.2f} s  serial/dask = {r['ratio_serial1_over_dask']:4.2f}x  identical: {r['identical']}"
+            f"dask {r['dask_warm_s']:6.2f} s  "
+            f"serial/dask = {r['ratio_serial1_over_dask']:4.2f}x  identical: {r['identical']}"
         )
     out.append(f"   load average now {os.getloadavg()[0]:.2f} (the ratio needs idle cores)")
     return out
