@@ -424,3 +424,159 @@ def test_data_config_written_relative(tmp_path):
     assert 'path = "../tcl.csv"' in text
     assert tomli_w.dumps({"a": 1})  # tomli_w is what writes problem files
     assert textwrap.dedent(text)
+
+
+# --------------------------------------------------------- approximation, points file
+
+
+def _with_embedding(**kw) -> dict:
+    doc = _doc()
+    doc["embedding"].update(kw)
+    return doc
+
+
+def test_approximation_is_read_with_every_parameter_explicit(tmp_path):
+    from kdrc import Nystrom, RandomFourier
+
+    cfg = _parse(_with_embedding(approximation={"type": "nystrom", "rank": 500}), tmp_path)
+    items = dict(cfg.embedding.approximation)
+    assert items["type"] == "nystrom" and items["rank"] == 500
+    assert {"landmarks", "subsample", "tol", "seed"} <= set(items)
+    cme = cfg.build_embedding()
+    assert cme.approximation == Nystrom(rank=500) and cme.factorization == "auto"
+    # written back as a table and read again to the same config
+    text = config_to_toml(cfg, relative_to=tmp_path)
+    assert "[embedding.approximation]" in text and 'type = "nystrom"' in text
+    back = parse_config(tomli_w_round(cfg, tmp_path), base_dir=tmp_path, source="problem.toml")
+    assert back == cfg
+    rff = {"type": "random-fourier", "features": 64, "seed": 3}
+    cfg = _parse(_with_embedding(approximation=rff, factorization="auto"))
+    assert cfg.build_embedding().approximation == RandomFourier(features=64, seed=3)
+    dense = _parse(_with_embedding(factorization="dense"))
+    assert dense.build_embedding().factorization == "dense"
+    assert dense.embedding.approximation is None
+    assert "approximation" not in config_to_toml(dense)  # TOML has no null: the key is left out
+
+
+@pytest.mark.parametrize(
+    ("approximation", "fragments"),
+    [
+        (
+            {"type": "svd", "rank": 5},
+            ["embedding.approximation.type", "unknown approximation", "'nystrom'", "'svd'"],
+        ),
+        ({"rank": 5}, ["embedding.approximation", "missing 'type'", "'random-fourier'"]),
+        (
+            {"type": "nystrom", "rnk": 5},
+            ["unknown key 'embedding.approximation.rnk'", "rank", "landmarks"],
+        ),
+        ({"type": "nystrom", "rank": "big"}, ["embedding.approximation.rank", "integer"]),
+        ({"type": "nystrom", "rank": 0}, ["embedding.approximation.rank", ">= 1"]),
+        ({"type": "nystrom", "rank": 2.5}, ["embedding.approximation.rank", "integer"]),
+        (
+            {"type": "nystrom", "landmarks": "random"},
+            ["embedding.approximation.landmarks", "'kmeans'"],
+        ),
+        ({"type": "nystrom", "tol": -1.0}, ["embedding.approximation.tol", "> 0"]),
+        (
+            {"type": "random-fourier", "rank": 5},
+            ["'embedding.approximation.rank'", "features"],
+        ),
+        ({"type": "random-fourier", "features": 0}, ["approximation.features", ">= 1"]),
+        ("nystrom", ["embedding.approximation", "table"]),
+    ],
+)
+def test_approximation_errors_name_the_key(approximation, fragments):
+    msg = _error(_with_embedding(approximation=approximation))
+    for f in fragments:
+        assert f in msg, (f, msg)
+
+
+def test_approximation_and_kernel_or_factorization_conflicts():
+    doc = _with_embedding(approximation={"type": "random-fourier"})
+    doc["kernel"]["state"] = {"type": "cubic-spline"}
+    msg = _error(doc)
+    assert "shift-invariant" in msg and "'cubic-spline'" in msg and "nystrom" in msg
+    msg = _error(_with_embedding(approximation={"type": "nystrom"}, factorization="dense"))
+    assert "embedding.factorization" in msg and "approximation" in msg
+    msg = _error(_with_embedding(factorization="qr"))
+    assert "embedding.factorization" in msg and "'dense'" in msg
+
+
+def test_resolved_config_keeps_the_approximation(data_dir):
+    doc = _doc()
+    doc["embedding"] = {"regularization": 0.5, "approximation": {"type": "nystrom", "rank": 20}}
+    doc["ambiguity"]["radii"] = [0.0]
+    doc["problem"]["horizon"] = 3
+    cfg = parse_config(doc, base_dir=data_dir, source="problem.toml")
+    res = solve_config(cfg)
+    assert res.cme.rank_ is not None
+    resolved = resolve_config(cfg, res)
+    assert dict(resolved.embedding.approximation)["rank"] == 20
+    assert resolved.build_embedding().approximation == res.cme.approximation
+    assert res.metadata["config"]["embedding"]["approximation"]["rank"] == 20
+
+
+def test_points_file(tmp_path):
+    doc = _doc()
+    doc["output"] = {"points": "pts.csv"}
+    (tmp_path / "pts.csv").write_text("note,temp\na,20.5\nb,18.0\nc,22.25\n")
+    cfg = _parse(doc, tmp_path)
+    assert cfg.output.file == tmp_path / "pts.csv"
+    np.testing.assert_array_equal(cfg.grid(), [[20.5], [18.0], [22.25]])
+    text = config_to_toml(cfg, relative_to=tmp_path / "out")
+    assert 'points = "../pts.csv"' in text
+    back = parse_config(tomli_w_round(cfg, tmp_path), base_dir=tmp_path, source="problem.toml")
+    assert back == cfg
+    np.savez(tmp_path / "pts.npz", temp=np.array([19.0, 21.0]))
+    doc["output"] = {"points": "pts.npz"}
+    np.testing.assert_array_equal(_parse(doc, tmp_path).grid(), [[19.0], [21.0]])
+
+
+@pytest.mark.parametrize(
+    ("content", "fragments"),
+    [
+        ("t,x\n1,2\n", ["pts.csv", "line 1", "no column named 'temp'", "output.points"]),
+        ("temp\n20\nwarm\n", ["pts.csv", "line 3", "column 'temp'", "not a number"]),
+        ("temp,x\n20,1\n21\n", ["pts.csv", "line 3", "ragged"]),
+        ("temp\n", ["pts.csv", "no data rows"]),
+        (None, ["pts.csv", "does not exist", "output.points"]),
+    ],
+)
+def test_points_file_errors(tmp_path, content, fragments):
+    doc = _doc()
+    doc["output"] = {"points": "pts.csv"}
+    if content is not None:
+        (tmp_path / "pts.csv").write_text(content)
+    cfg = _parse(doc, tmp_path)  # the file is read when the points are needed
+    with pytest.raises(DataError) as info:
+        cfg.grid()
+    for f in fragments:
+        assert f in str(info.value), (f, str(info.value))
+
+
+def test_points_file_key_errors():
+    doc = _doc()
+    doc["output"]["points"] = "pts.csv"
+    assert "not both" in _error(doc)
+    doc["output"] = {"points": 3}
+    msg = _error(doc)
+    assert "output.points" in msg and "file" in msg
+    doc["output"] = {"pts": "a.csv"}
+    assert "'output.pts'" in _error(doc) and "points" in _error(doc)
+
+
+def test_tensor_grid_in_two_dimensions(tmp_path):
+    doc = _doc()
+    doc["data"] = {"path": "d.csv", "state": ["pos", "vel"], "action": ["acc"]}
+    doc.pop("kernel")
+    doc["problem"]["safe_set"] = {"lower": [-1.0, -1.0], "upper": [1.0, 1.0]}
+    doc["output"]["grid"] = {"lower": [-1.0, -2.0], "upper": [1.0, 2.0], "points": [3, 5]}
+    cfg = _parse(doc, tmp_path)
+    G = cfg.grid()
+    assert G.shape == (15, 2)
+    np.testing.assert_allclose(G[:5, 1], np.linspace(-2, 2, 5))  # the last dimension fastest
+    doc["output"]["grid"]["points"] = 4  # one count for every dimension
+    assert _parse(doc, tmp_path).grid().shape == (16, 2)
+    doc.pop("output")  # default: the safe set widened, ⌊1000^(1/2)⌋ points per dimension
+    assert _parse(doc, tmp_path).grid().shape == (31 * 31, 2)

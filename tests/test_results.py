@@ -256,3 +256,56 @@ def test_reach_avoid_round_trip(transitions, tmp_path):
     back = load_result(save_result(res, tmp_path / "ra"))
     assert back == res and back.problem.target.upper == (20.5,)
     assert np.all(back.values[:, 0][:, (GRID[:, 0] >= 20.0) & (GRID[:, 0] <= 20.5)] == 1.0)
+
+
+@pytest.mark.parametrize(
+    "approximation",
+    [kdrc.Nystrom(rank=25, landmarks="kmeans", seed=4), kdrc.RandomFourier(features=40, seed=2)],
+)
+def test_round_trip_with_an_approximation_refits_the_same_embedding(
+    transitions, tmp_path, approximation
+):
+    cme = ConditionalMeanEmbedding(regularization=0.05, approximation=approximation)
+    res = solve(PROBLEM, cme.fit(transitions), MMDBall((0.0, 0.02)), points=GRID)
+    d = save_result(res, tmp_path / "approx")
+    assert "[embedding.approximation]" in (d / "problem.toml").read_text()
+    meta = json.loads((d / "metadata.json").read_text())
+    assert meta["embedding"]["approximation"]["type"] == approximation.type
+    assert meta["embedding"]["rank"] == res.cme.rank_
+    back = load_result(d)
+    assert back == res
+    assert back.cme.approximation == approximation and back.cme.rank_ == res.cme.rank_
+    # the refitted low-rank embedding is the same one: same values and policy anywhere
+    X = np.linspace(18.7, 22.3, 11)[:, None]
+    np.testing.assert_array_equal(back.value(X), res.value(X))
+    np.testing.assert_array_equal(back.policy(2, X, radius=0.02), res.policy(2, X, radius=0.02))
+    # another approximation is another result
+    other = ConditionalMeanEmbedding(regularization=0.05).fit(transitions)
+    assert solve(PROBLEM, other, MMDBall((0.0, 0.02)), points=GRID) != res
+
+
+def test_round_trip_with_dense_factorization(transitions, tmp_path):
+    cme = ConditionalMeanEmbedding(regularization=0.05, factorization="dense").fit(transitions)
+    res = solve(PROBLEM, cme, points=GRID)
+    back = load_result(save_result(res, tmp_path / "dense"))
+    assert back == res and back.cme.factorization == "dense"
+
+
+def test_scattered_two_dimensional_points_are_plotted(tmp_path):
+    sys2 = AdditiveNoiseSystem(
+        drift=lambda x, a: 0.9 * x + 0.1 * a,
+        noise=stats.norm(0, 0.05),
+        state_dim=2,
+        action_dim=1,
+        actions=((0.0,), (1.0,)),
+    )
+    tr = sample_transitions(sys2, 120, lower=[0, 0], upper=[1, 1], seed=5)
+    cme = ConditionalMeanEmbedding(
+        StateActionKernel(Gaussian(20.0)), regularization=0.01, bandwidth=None
+    ).fit(tr)
+    pts = np.random.default_rng(1).uniform(0, 1, (12, 2))  # not a grid
+    prob = SafetyProblem(horizon=3, actions=[[0.0], [1.0]], safe_set=Box((0.1, 0.1), (0.9, 0.9)))
+    res = solve(prob, cme, points=pts)
+    d = save_result(res, tmp_path / "scattered")
+    assert {"value_function.png", "policy.png"} <= set(_files(d))
+    assert load_result(d) == res

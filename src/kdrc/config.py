@@ -35,6 +35,14 @@ Sections and keys (paths are relative to the TOML file)::
     normalize = true                   # weights sum to one (default: the library's)
     seed = 0                           # seed of the selection subsample
     selection_subsample = 1000
+    approximation = { type = "nystrom", rank = 500 }
+                                       # low-rank path (kdrc.features): O(m r) memory, no
+                                       # m × m array; also landmarks = "pivoted-cholesky" |
+                                       # "kmeans" | "uniform", subsample, tol, seed; or
+                                       # { type = "random-fourier", features = 500, seed = 0 }
+                                       # (shift-invariant state kernels).  Default: exact.
+    factorization = "auto"             # exact path: "auto" (rank-revealing pivoted Cholesky,
+                                       # dense when the rank is large) or "dense" (O(m³))
 
     [problem]                          # required
     type = "safety"                    # "safety", "reach-avoid" or "cost"
@@ -56,11 +64,18 @@ Sections and keys (paths are relative to the TOML file)::
     norm = { kernel = { type = "gaussian", gamma = 50.0 }, regularization = 1.0 }
                                        # mmd-ball, optional: how ‖v‖_H is estimated
 
-    [output]                           # optional
+    [output]                           # optional; grid or points, not both
     grid = { lower = [18.0], upper = [23.0], points = [35] }
-                                       # default: the safe set widened by a third of
-                                       # its width on each side (the data's range for
-                                       # cost), 35 points in 1-D
+                                       # a tensor grid in any dimension (points: one count
+                                       # per dimension, or one for all; the last dimension
+                                       # varies fastest).  Default: the safe set widened by
+                                       # a third of its width on each side (the data's
+                                       # range for cost), 35 points in 1-D, ⌊1000^(1/n)⌋
+                                       # per dimension in n-D
+    points = "points.csv"              # scattered output points: a CSV with a header row
+                                       # holding the data.state column names (other
+                                       # columns are ignored), or .npz with arrays of
+                                       # those names
 """
 
 from __future__ import annotations
@@ -80,7 +95,8 @@ import tomli_w
 from .ambiguity import AMBIGUITY_SETS
 from .data import Transitions
 from .embedding import ConditionalMeanEmbedding, default_state_kernel
-from .errors import ConfigError, KdrcError, ResultError
+from .errors import ConfigError, DataError, KdrcError, ResultError
+from .features import Nystrom, RandomFourier
 from .kernels import KERNELS, StateActionKernel, kernel_from_dict, kernel_to_dict
 from .problems import Box, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
 from .rkhs import RKHSNorm
@@ -107,6 +123,11 @@ CONVENTIONS = ("unscaled", "paper")
 BANDWIDTHS = ("auto", "fixed")
 COMBINES = ("product", "sum")
 SECTIONS = ("data", "kernel", "embedding", "problem", "ambiguity", "output")
+FACTORIZATIONS = ("auto", "dense")
+#: Approximations of ``[embedding] approximation = { type = ... }``.
+APPROXIMATIONS: dict[str, type] = {"nystrom": Nystrom, "random-fourier": RandomFourier}
+#: State kernels random Fourier features can approximate (shift-invariant ones).
+SHIFT_INVARIANT = ("gaussian", "laplacian", "matern32", "matern52")
 
 Items = tuple[tuple[str, Any], ...]
 
@@ -276,6 +297,55 @@ def _items_to_dict(items: Items) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in items}
 
 
+# ----------------------------------------------------------------- points files
+
+
+def read_points(
+    path: str | os.PathLike, names: tuple[str, ...] | list[str], where: str = "output.points"
+) -> np.ndarray:
+    """Read scattered states from a CSV file (header row) or an ``.npz`` file.
+
+    Parameters
+    ----------
+    path : path-like
+        ``*.npz``: one 1-D array (or (G, 1) array) per name; anything else: a
+        CSV with a header row holding ``names`` (other columns are ignored).
+    names : sequence of str
+        The state column names, in order.
+    where : str
+        Appended to error messages (the key that named the file).
+
+    Returns
+    -------
+    (G, n) array
+
+    Raises
+    ------
+    DataError
+        The file does not exist, lacks a named column, has a ragged row or a
+        cell that is not a finite number; the message names the file, the line
+        and the column, as the data reader's do.
+    """
+    from .io import _read_csv, _read_npz
+
+    path = Path(path)
+    names = tuple(names)
+    if not path.exists():
+        raise DataError(f"{path}: points file does not exist ({where})")
+    if path.is_dir():
+        raise DataError(f"{path}: is a directory, expected a points file ({where})")
+    try:
+        cols = _read_npz(path, names) if path.suffix.lower() == ".npz" else _read_csv(path, names)
+    except DataError as exc:
+        raise DataError(f"{exc} ({where})") from None
+    for n in names:
+        if cols[n].shape[1] != 1:
+            raise DataError(
+                f"{path}: array {n!r} has {cols[n].shape[1]} columns, expected one ({where})"
+            )
+    return np.column_stack([cols[n] for n in names])
+
+
 # ---------------------------------------------------------------------- configs
 
 
@@ -336,6 +406,27 @@ class EmbeddingConfig:
     normalize: bool = _lib_default("normalize")
     seed: int = _lib_default("seed")
     selection_subsample: int = _lib_default("selection_subsample")
+    approximation: Items | None = None
+    factorization: str = _lib_default("factorization")
+
+    def build_approximation(self) -> Nystrom | RandomFourier | None:
+        """The :mod:`kdrc.features` spec of ``approximation`` (None: the exact path)."""
+        if self.approximation is None:
+            return None
+        d = dict(self.approximation)
+        cls = APPROXIMATIONS[d.pop("type")]
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        """The ``[embedding]`` table (every key explicit; no approximation: the exact path)."""
+        out = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name != "approximation"
+        }
+        if self.approximation is not None:
+            out["approximation"] = dict(self.approximation)
+        return out
 
 
 @dataclass(frozen=True)
@@ -388,14 +479,32 @@ class AmbiguityConfig:
 
 @dataclass(frozen=True)
 class OutputConfig:
-    """The output grid: ``points[d]`` values evenly spaced on ``[lower[d], upper[d]]``."""
+    """The output points: a tensor grid (``points[d]`` values evenly spaced on
+    ``[lower[d], upper[d]]``) or scattered points read from ``file``.
+
+    ``file`` is absolute (resolved against the problem file's folder); its
+    columns are the state column names (``data.state``).
+    """
 
     lower: tuple[float, ...] | None = None
     upper: tuple[float, ...] | None = None
     points: tuple[int, ...] | None = None
+    file: Path | None = None
 
-    def grid(self) -> np.ndarray:
-        """The grid points (G, n); the last dimension varies fastest."""
+    def grid(self, names: tuple[str, ...] | None = None, source: str = "config") -> np.ndarray:
+        """The output points (G, n): the grid (the last dimension varies fastest), or the
+        rows of ``file`` (columns ``names``); (0, 0) when neither is set.
+
+        Raises
+        ------
+        DataError
+            The points file is missing, lacks a named column, or holds a bad cell
+            (the message names the file, line and column).
+        """
+        if self.file is not None:
+            if names is None:
+                raise ConfigError(f"{source}: output.points: the state column names are needed")
+            return read_points(self.file, names, where=f"output.points in {source}")
         if self.lower is None:
             return np.empty((0, 0))
         axes = [
@@ -472,6 +581,8 @@ class Config:
             normalize=e.normalize,
             selection_subsample=e.selection_subsample,
             seed=e.seed,
+            approximation=self._wrap(e.build_approximation, "embedding.approximation"),
+            factorization=e.factorization,
         )
 
     def build_problem(self):
@@ -483,8 +594,8 @@ class Config:
         return self._wrap(self.ambiguity.build, "ambiguity")
 
     def grid(self) -> np.ndarray:
-        """The output grid (G, n)."""
-        return self.output.grid()
+        """The output points (G, n): the grid, or the rows of the points file."""
+        return self.output.grid(self.data.state, str(self.source or "config"))
 
 
 # -------------------------------------------------------------------- ambiguity
@@ -599,6 +710,100 @@ def _ambiguity_to_items(amb) -> AmbiguityConfig:
     return AmbiguityConfig(name, tuple(params))
 
 
+# ---------------------------------------------------------------- approximation
+
+#: Checks of the approximation parameters: (type, key) -> (kind, minimum or choices).
+_APPROX_CHECKS: dict[tuple[str, str], tuple[str, Any]] = {
+    ("nystrom", "rank"): ("integer", 1),
+    ("nystrom", "landmarks"): ("choice", ("pivoted-cholesky", "kmeans", "uniform")),
+    ("nystrom", "subsample"): ("integer", 1),
+    ("nystrom", "tol"): ("positive", None),
+    ("nystrom", "seed"): ("integer", 0),
+    ("random-fourier", "features"): ("integer", 1),
+    ("random-fourier", "seed"): ("integer", 0),
+}
+
+
+def _approximation_fields(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls) if f.init and f.name != "type")
+
+
+def _approx_value(ctx: _Ctx, t: str, k: str, v: Any, key: str, default: Any) -> Any:
+    kind, arg = _APPROX_CHECKS.get((t, k), (None, None))
+    if kind is None:  # a parameter added to kdrc.features later: checked by its default
+        kind = {bool: "boolean", int: "integer", float: "number", str: "string"}.get(
+            type(default), "number"
+        )
+    if kind == "integer":
+        return _integer(ctx, v, key, arg)
+    if kind == "choice":
+        return _choice(ctx, v, key, arg)
+    if kind == "boolean":
+        return _boolean(ctx, v, key)
+    if kind == "string":
+        if not isinstance(v, str):
+            raise ctx.error(key, f"expected a string, {_got(v)}")
+        return v
+    x = _number(ctx, v, key)
+    if kind == "positive" and x <= 0:
+        raise ctx.error(key, f"expected a number > 0, got {x}")
+    return x
+
+
+def _approximation_items(ctx: _Ctx, v: Any, kernel: KernelConfig | None) -> Items:
+    """``{ type = "nystrom", rank = 500, ... }`` checked, with every parameter explicit."""
+    key = "embedding.approximation"
+    d = _table(ctx, v, key)
+    types = tuple(APPROXIMATIONS)
+    if "type" not in d:
+        raise ctx.error(key, f"missing 'type'; allowed types: {', '.join(map(repr, types))}")
+    t = d["type"]
+    if not isinstance(t, str) or t not in APPROXIMATIONS:
+        raise ctx.error(
+            f"{key}.type",
+            f"unknown approximation; expected one of {', '.join(map(repr, types))}, {_got(t)}",
+        )
+    cls = APPROXIMATIONS[t]
+    fields = _approximation_fields(cls)
+    _keys(ctx, d, ("type", *fields), key)
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    items: list[tuple[str, Any]] = [("type", t)]
+    for k in fields:
+        x = d.get(k, defaults[k])
+        items.append((k, _approx_value(ctx, t, k, x, f"{key}.{k}", defaults[k])))
+    try:
+        cls(**dict(items[1:]))
+    except (KdrcError, TypeError, ValueError) as exc:
+        raise ctx.error(key, str(exc)) from None
+    if t == "random-fourier" and kernel is not None and kernel.state is not None:
+        st = dict(kernel.state)["type"]
+        if st not in SHIFT_INVARIANT:
+            raise ctx.error(
+                key,
+                f"random-fourier features need a shift-invariant state kernel "
+                f"({', '.join(SHIFT_INVARIANT)}); kernel.state.type is {st!r} "
+                '(use type = "nystrom")',
+            )
+    return tuple(items)
+
+
+def _approximation_to_items(spec: Any) -> Items | None:
+    if spec is None:
+        return None
+    t = getattr(spec, "type", None)
+    if t not in APPROXIMATIONS or not isinstance(spec, APPROXIMATIONS[t]):
+        raise ResultError(f"approximation {spec!r} cannot be written to a problem file")
+    items: list[tuple[str, Any]] = [("type", t)]
+    for k in _approximation_fields(type(spec)):
+        x = getattr(spec, k)
+        if isinstance(x, np.integer):
+            x = int(x)
+        elif isinstance(x, np.floating):
+            x = float(x)
+        items.append((k, x))
+    return tuple(items)
+
+
 # ------------------------------------------------------------------------ parse
 
 
@@ -696,8 +901,20 @@ def _default_grid(problem: ProblemConfig, n: int) -> OutputConfig | None:
     return OutputConfig(tuple((lo - margin).tolist()), tuple((hi + margin).tolist()), (pts,) * n)
 
 
-def _parse_output(ctx: _Ctx, d: Mapping, n: int) -> OutputConfig | None:
-    _keys(ctx, d, ("grid",), "output")
+def _parse_output(ctx: _Ctx, d: Mapping, n: int, base: Path) -> OutputConfig | None:
+    _keys(ctx, d, ("grid", "points"), "output")
+    if "grid" in d and "points" in d:
+        raise ctx.error(
+            "output", "give grid (a tensor grid) or points (a file of states), not both"
+        )
+    if "points" in d:
+        f = d["points"]
+        if not isinstance(f, str) or not f:
+            raise ctx.error(
+                "output.points", f"expected the name of a CSV or .npz file of states, {_got(f)}"
+            )
+        p = Path(os.path.expanduser(f))
+        return OutputConfig(file=Path(os.path.abspath(p if p.is_absolute() else base / p)))
     if "grid" not in d:
         return None
     g = _table(ctx, d["grid"], "output.grid")
@@ -827,11 +1044,28 @@ def parse_config(
             "embedding.selection_subsample",
             2,
         ),
+        approximation=(
+            _approximation_items(ctx, ed["approximation"], kernel)
+            if "approximation" in ed
+            else None
+        ),
+        factorization=_choice(
+            ctx,
+            ed.get("factorization", _lib_default("factorization")),
+            "embedding.factorization",
+            FACTORIZATIONS,
+        ),
     )
+    if emb.approximation is not None and emb.factorization == "dense":
+        raise ctx.error(
+            "embedding.factorization",
+            "'dense' is the exact path's factorisation; it cannot be combined with "
+            "embedding.approximation (drop one of them)",
+        )
     # [problem], [ambiguity], [output]
     problem = _parse_problem(ctx, _table(ctx, doc["problem"], "problem"), n, p)
     ambiguity = _parse_ambiguity(ctx, _table(ctx, doc.get("ambiguity", {}), "ambiguity"))
-    output = _parse_output(ctx, _table(ctx, doc.get("output", {}), "output"), n)
+    output = _parse_output(ctx, _table(ctx, doc.get("output", {}), "output"), n, base)
     if output is None:
         output = _default_grid(problem, n) or OutputConfig()
     cfg = Config(data, kernel, emb, problem, ambiguity, output, Path(source) if source else None)
@@ -884,16 +1118,20 @@ def config_to_dict(config: Config, *, relative_to: str | os.PathLike | None = No
         Folder the data path is written relative to (the folder the TOML file
         will live in); absolute when None or when no relative path exists.
     """
+
+    def rel(p: Path) -> str:
+        path = str(p)
+        if relative_to is not None:
+            try:
+                path = os.path.relpath(p, os.path.abspath(relative_to))
+            except ValueError:  # another drive on Windows
+                path = str(p)
+        return Path(path).as_posix()
+
     d = config.data
     data: dict = {}
     if d.path is not None:
-        path = str(d.path)
-        if relative_to is not None:
-            try:
-                path = os.path.relpath(d.path, os.path.abspath(relative_to))
-            except ValueError:  # another drive on Windows
-                path = str(d.path)
-        data["path"] = Path(path).as_posix()
+        data["path"] = rel(d.path)
     data.update(state=list(d.state), action=list(d.action), next_state=list(d.next_state))
     out: dict = {"data": data}
     if config.kernel is not None:
@@ -904,7 +1142,7 @@ def config_to_dict(config: Config, *, relative_to: str | os.PathLike | None = No
             k["action"] = _items_to_dict(config.kernel.action)
         k["combine"] = config.kernel.combine
         out["kernel"] = k
-    out["embedding"] = dataclasses.asdict(config.embedding)
+    out["embedding"] = config.embedding.to_dict()
     pc = config.problem
     prob: dict = {"type": pc.type, "horizon": pc.horizon, "actions": [list(a) for a in pc.actions]}
     if pc.safe_set is not None:
@@ -928,7 +1166,9 @@ def config_to_dict(config: Config, *, relative_to: str | os.PathLike | None = No
             amb[k] = list(v) if isinstance(v, tuple) else v
     out["ambiguity"] = amb
     o = config.output
-    if o.lower is not None:
+    if o.file is not None:
+        out["output"] = {"points": rel(o.file)}
+    elif o.lower is not None:
         out["output"] = {
             "grid": {"lower": list(o.lower), "upper": list(o.upper), "points": list(o.points)}
         }
@@ -1035,6 +1275,8 @@ def _embedding_config(cme: ConditionalMeanEmbedding) -> EmbeddingConfig:
         normalize=bool(cme.normalize),
         seed=int(cme.seed),
         selection_subsample=int(cme.selection_subsample),
+        approximation=_approximation_to_items(cme.approximation),
+        factorization=str(cme.factorization),
     )
 
 
@@ -1055,7 +1297,11 @@ def resolve_config(config: Config, result) -> Config:
         kernel=_kernel_config(cme.kernel_),
         embedding=_embedding_config(cme),
         ambiguity=_ambiguity_to_items(amb),
-        output=_grid_config(result.points) if result.points.size else config.output,
+        output=(
+            _grid_config(result.points)
+            if result.points.size and config.output.file is None
+            else config.output
+        ),
     )
 
 

@@ -21,6 +21,7 @@ __all__ = [
     "plot_policy",
     "plot_reproduce",
     "plot_validation",
+    "plot_validation_scatter",
     "plot_values",
     "save_figure",
     "save_result_figures",
@@ -112,6 +113,12 @@ def _radius_index(result, radius: float | None) -> int:
     return hits[0]
 
 
+def _is_grid_2d(P: np.ndarray) -> bool:
+    """Whether 2-D points are exactly a tensor grid (each pair of axis values once)."""
+    xs, ys = np.unique(P[:, 0]), np.unique(P[:, 1])
+    return xs.size * ys.size == P.shape[0] and np.unique(P, axis=0).shape[0] == P.shape[0]
+
+
 def _grid_2d(P: np.ndarray, z: np.ndarray):
     xs, ys = np.unique(P[:, 0]), np.unique(P[:, 1])
     if xs.size * ys.size != P.shape[0]:
@@ -169,8 +176,12 @@ def plot_values(
             ax.legend(loc="best", fontsize="small")
     else:
         i = _radius_index(result, radius)
-        xs, ys, Z = _grid_2d(P, result.values[i, stage])
-        mesh = ax.pcolormesh(xs, ys, Z, shading="nearest", cmap="viridis")
+        z = result.values[i, stage]
+        if _is_grid_2d(P):
+            xs, ys, Z = _grid_2d(P, z)
+            mesh = ax.pcolormesh(xs, ys, Z, shading="nearest", cmap="viridis")
+        else:  # scattered output points
+            mesh = ax.scatter(P[:, 0], P[:, 1], c=z, s=18, cmap="viridis", edgecolors="none")
         ax.figure.colorbar(mesh, ax=ax, label=_value_label(result.problem))
         if shade:
             _outline(ax, result.problem)
@@ -225,8 +236,11 @@ def plot_policy(result, ax=None, *, radius: float | None = None, stage: int = 0,
         ax.set_ylabel(tr.state_names[0])
         _hlines(ax, result.problem)
     else:
-        xs, ys, Z = _grid_2d(P, pol[stage])
-        ax.pcolormesh(xs, ys, Z, cmap=cmap, norm=norm, shading="nearest")
+        if _is_grid_2d(P):
+            xs, ys, Z = _grid_2d(P, pol[stage])
+            ax.pcolormesh(xs, ys, Z, cmap=cmap, norm=norm, shading="nearest")
+        else:  # scattered output points
+            ax.scatter(P[:, 0], P[:, 1], c=pol[stage], s=18, cmap=cmap, norm=norm)
         _outline(ax, result.problem)
         ax.set_xlabel(tr.state_names[0])
         ax.set_ylabel(tr.state_names[1])
@@ -345,4 +359,59 @@ def plot_validation(
         ax.grid(alpha=0.3)
         ax.legend(**_BELOW)
     axes[0].set_ylabel(_value_label(problem))
+    return fig
+
+
+def plot_validation_scatter(
+    radii: Sequence[float],
+    computed: np.ndarray,
+    mc: Sequence,
+    policy_values: np.ndarray | None,
+    problem,
+):
+    """Computed values against Monte Carlo rollouts at any state dimension.
+
+    One panel per radius: the Monte Carlo estimate of the policy (with its
+    confidence interval) against the kernel DP's value at each output point,
+    and the exact value of the policy (if given); on the diagonal the
+    computed value is what the policy achieves.
+
+    Parameters
+    ----------
+    radii : sequence of float
+    computed : (R, G) array
+        Stage-0 values of the kernel DP at the output points.
+    mc : sequence of MonteCarloResult
+        One per radius, at the same points.
+    policy_values : (R, G) array, optional
+        Exact values of the same policies (grid DP).
+    problem
+        For the axis labels.
+
+    Returns
+    -------
+    matplotlib Figure
+    """
+    R = len(radii)
+    fig, axes = new_figure(R, size=(4.8 * R, 4.6))
+    axes = np.atleast_1d(axes)
+    label = _value_label(problem)
+    for i, ax in enumerate(axes):
+        c = np.asarray(computed[i])
+        m = mc[i]
+        yerr = np.vstack([m.estimate - m.lower, m.upper - m.estimate])
+        ax.errorbar(
+            c, m.estimate, yerr=yerr, fmt="o", ms=3, capsize=1.5, alpha=0.7, label="Monte Carlo"
+        )
+        if policy_values is not None:
+            ax.plot(c, policy_values[i], "x", ms=4, color="k", label="policy, exact")
+        lo = float(min(c.min(), m.lower.min()))
+        hi = float(max(c.max(), m.upper.max()))
+        pad = 0.03 * max(hi - lo, 1e-9)
+        ax.plot([lo - pad, hi + pad], [lo - pad, hi + pad], color="0.4", lw=1, ls="--")
+        ax.set_title(f"ε = {radii[i]:g}")
+        ax.set_xlabel(f"computed {label} (kernel DP)")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize="small")
+    axes[0].set_ylabel(f"{label} of the policy")
     return fig

@@ -299,6 +299,13 @@ def _embedding_info(cme) -> dict:
         "normalize": bool(cme.normalize),
         "jitter": float(getattr(cme, "jitter_", 0.0)),
         "selection": None if sel is None else _jsonable(sel),
+        "approximation": (
+            None
+            if getattr(cme, "approximation", None) is None
+            else _jsonable(dataclasses.asdict(cme.approximation))
+        ),
+        "factorization": getattr(cme, "factorization", None),
+        "rank": None if getattr(cme, "rank_", None) is None else int(cme.rank_),
     }
 
 
@@ -413,6 +420,10 @@ def save_result(
         if data_path is not None and Path(data_path).is_file():
             meta.setdefault("data_file", str(data_path))
             meta["data_sha256"] = file_sha256(data_path)
+        points_file = resolved.output.file
+        if points_file is not None and Path(points_file).is_file():
+            meta["points_file"] = str(points_file)
+            meta["points_sha256"] = file_sha256(points_file)
         if metadata:
             meta.update(metadata)
         meta["save_seconds"] = round(time.perf_counter() - t0, 3)
