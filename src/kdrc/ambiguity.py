@@ -20,7 +20,9 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from ._validation import nonnegative
+from ._mmd_support import pivoted_cholesky, support_worst_case
+from ._moment import moment_worst_case
+from ._validation import nonnegative, positive
 from .calibration import bootstrap_radius, check_confidence
 from .embedding import ConditionalMeanEmbedding
 from .errors import InputError, ShapeError
@@ -182,3 +184,286 @@ class _BoundMMDBall:
 
 
 AMBIGUITY_SETS: dict[str, type] = {"nominal": Nominal, "mmd-ball": MMDBall}
+
+
+# ------------------------------------------------------------ exact MMD ball on a support
+
+
+@dataclass(frozen=True, eq=False)
+class MMDSupport:
+    """The exact MMD ball restricted to distributions on a finite support.
+
+    ``P = Σ_j w_j δ_{z_j}``, ``w`` in the simplex, ``‖Σ_j w_j φ(z_j) − ψ̂(x, a)‖ ≤ ε``.
+    It is a genuine set of probability distributions, so its safety value is never
+    below the RKHS-ball relaxation (:class:`MMDBall`) at the same radius; the two
+    bracket the value of the exact MMD ball (up to the support).  Each worst case
+    is a convex programme solved with certified primal and dual bounds
+    (:mod:`kdrc._mmd_support`); the DP uses the conservative (dual) side, so a
+    safety value is a certified lower bound of the support-restricted robust value.
+    The output kernel's Gram on the support is used through a pivoted-Cholesky
+    factor (``rank_tol``); its ball contains the exact one, which is conservative.
+
+    Parameters
+    ----------
+    radii : sequence of float, or "auto"
+    support : (k, d) array, optional
+        Support points; default the data's next states.  A user grid is
+        allowed; the DP then also computes values there.
+    confidence, replicates, seed
+        For ``radii = "auto"`` (bootstrap, :mod:`kdrc.calibration`).
+    tol : float
+        Target certified gap per worst case, relative to the range of the values.
+    rank_tol : float
+        Pivoted-Cholesky tolerance of the support Gram (max residual diagonal,
+        relative).
+    block : int
+        Queries solved together.
+    """
+
+    radii: tuple[float, ...] | str = (0.0, 0.01, 0.05)
+    support: tuple[tuple[float, ...], ...] | None = None
+    confidence: float = 0.95
+    replicates: int = 100
+    seed: int = 0
+    tol: float = 1e-6
+    rank_tol: float = 1e-8
+    block: int = 1024
+    name: str = field(default="mmd-support", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "radii", _radii(self.radii))
+        _check_calibration(self)
+        if self.support is not None:
+            Z = np.asarray(self.support, dtype=float)
+            if Z.ndim == 1:
+                Z = Z[:, None]
+            if Z.ndim != 2 or Z.shape[0] < 1 or not np.all(np.isfinite(Z)):
+                raise InputError("mmd-support: support must be a finite (k, d) array of points")
+            object.__setattr__(self, "support", tuple(map(tuple, Z.tolist())))
+        positive(self.tol, "mmd-support tol")
+
+    def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundMMDSupport:
+        d = cme.transitions_.state_dim
+        Zs = None if self.support is None else np.asarray(self.support, dtype=float)
+        if Zs is not None and Zs.shape[1] != d:
+            raise ShapeError(
+                f"mmd-support: the support grid has dimension {Zs.shape[1]}, "
+                f"the data's states have dimension {d}"
+            )
+        radii, cal = resolve_radii(self, cme, actions)
+        Xn = cme.transitions_.next_states
+        kernel = cme.output_kernel_
+        if Zs is None:
+            F, _ = pivoted_cholesky(kernel, Xn, tol=self.rank_tol, max_rank=min(Xn.shape[0], 3000))
+            return _BoundMMDSupport(cme, radii, self, F, None, None, cal)
+        # Union factor: the centre ψ̂ lives on the next states, the distributions on Z.
+        U = np.vstack([Zs, Xn])
+        F, _ = pivoted_cholesky(kernel, U, tol=self.rank_tol, max_rank=min(U.shape[0], 3000))
+        k = Zs.shape[0]
+        return _BoundMMDSupport(cme, radii, self, F[:k], F[k:], Zs, cal)
+
+
+@dataclass(frozen=True, eq=False)
+class _BoundMMDSupport:
+    cme: ConditionalMeanEmbedding
+    radii: tuple[float, ...]
+    spec: MMDSupport
+    F: np.ndarray  # factor rows of the support points
+    F_centre: np.ndarray | None  # factor rows of the next states (custom support only)
+    extra_points: np.ndarray | None  # support points whose values the DP must provide
+    calibration: object = None
+    diagnostics: dict = field(default_factory=lambda: {"max_gap": 0.0, "restored": 0, "solved": 0})
+    _warm: dict = field(default_factory=dict)
+
+    def worst_case(self, values, gram, actions, sense: Sense, extra_values=None) -> np.ndarray:
+        V = _check(values, gram, len(self.radii))
+        if self.extra_points is not None:
+            if extra_values is None:
+                raise InputError("mmd-support with a support grid needs the values on the grid")
+            Vs = np.asarray(extra_values, dtype=float)
+        else:
+            Vs = V
+        acts = np.asarray(actions, dtype=float)
+        n = gram.shape[0]
+        out = np.empty((n, acts.shape[0], len(self.radii)))
+        for start in range(0, n, self.spec.block):
+            sl = slice(start, min(start + self.spec.block, n))
+            sub = _row_block(gram, sl)
+            B = self.cme.weights(None, acts, gram=sub)  # (nb, M, m)
+            for j in range(acts.shape[0]):
+                beta, extra_eps = B[:, j, :], 0.0
+                if self.F_centre is not None:
+                    # represent the centre on the support by least squares; the ball
+                    # around it is enlarged by the residual, so it contains the exact one
+                    b = beta @ self.F_centre
+                    coef, *_ = np.linalg.lstsq(self.F.T, b.T, rcond=None)
+                    beta = coef.T
+                    extra_eps = np.linalg.norm(beta @ self.F - b, axis=1)
+                for r, eps in enumerate(self.radii):
+                    key = (id(gram), start, j, r)
+                    warm = self._warm.get(key)
+                    sol = support_worst_case(
+                        Vs[:, r],
+                        beta,
+                        eps + extra_eps,
+                        factor=self.F,
+                        sense=sense,
+                        tol=self.spec.tol,
+                        warm=warm[1] if warm is not None and warm[0] is gram else None,
+                    )
+                    self._warm[key] = (gram, sol)
+                    out[sl, j, r] = sol.values
+                    self.diagnostics["max_gap"] = max(
+                        self.diagnostics["max_gap"], float(np.max(sol.gap, initial=0.0))
+                    )
+                    self.diagnostics["restored"] += int(np.sum(sol.restored))
+                    self.diagnostics["solved"] += int(sol.values.shape[0])
+        return out
+
+
+def _row_block(gram, sl: slice):
+    from .embedding import QueryGram
+
+    if isinstance(gram, QueryGram):
+        states = None if gram.states is None else gram.states[sl]
+        if gram.matrix is not None:
+            return QueryGram(gram.matrix[sl], states=states)
+        return QueryGram(None, gram.features[sl], gram.m, states=states)
+    return QueryGram(np.asarray(gram)[sl])
+
+
+# ------------------------------------------------------------------ moment set (Yang)
+
+
+@dataclass(frozen=True, eq=False)
+class Moment:
+    """The moment-based ambiguity set of Yang (2018) on a finite support.
+
+    ``D_{b,c} = {μ on Z : |E_μ[z] − m̂| ≤ b, E_μ[(z − m̂)(z − m̂)ᵀ] ⪯ c Σ̂}``, with Z the
+    data's next states, and the nominal next-state mean ``m̂(x, a)`` and covariance
+    ``Σ̂(x, a)`` either estimated from data with the CME weights (``source="data"``)
+    or taken from a known additive-noise system (``source="system"``: ``m̂ = f(x, a) +
+    mean of Monte Carlo noise draws``, ``Σ̂`` their covariance — the paper's
+    comparison).  Scalar states: an exact LP (HiGHS); vector states: the covariance
+    LMI imposed along directions, an outer (conservative for safety) relaxation
+    (:mod:`kdrc._moment`).
+
+    Parameters
+    ----------
+    b : float
+        Mean tolerance, >= 0.
+    c : float
+        Covariance inflation, >= 1.
+    source : {"data", "system"}
+    system : additive-noise system or the name of a built-in one (``kdrc.SYSTEMS``),
+        required for ``source="system"``
+    samples : int
+        Monte Carlo noise draws for ``source="system"``.
+    seed : int
+    """
+
+    b: float = 0.1
+    c: float = 1.5
+    source: Literal["data", "system"] = "data"
+    system: object = None
+    samples: int = 10000
+    seed: int = 0
+    name: str = field(default="moment", init=False)
+
+    def __post_init__(self) -> None:
+        b, c = float(self.b), float(self.c)
+        if not np.isfinite(b) or b < 0:
+            raise InputError(f"moment: b must be >= 0, got {self.b!r}")
+        if not np.isfinite(c) or c < 1:
+            raise InputError(f"moment: c must be >= 1, got {self.c!r}")
+        if self.source not in ("data", "system"):
+            raise InputError(f"moment: source must be 'data' or 'system', got {self.source!r}")
+        if self.source == "system":
+            if isinstance(self.system, str):
+                from .systems import SYSTEMS
+
+                if self.system not in SYSTEMS:
+                    raise InputError(
+                        f"moment: unknown system {self.system!r}; built-in: {sorted(SYSTEMS)}"
+                    )
+            ok = self.system is not None and (
+                isinstance(self.system, str) or hasattr(self.system, "mean_next")
+            )
+            ok = ok and (isinstance(self.system, str) or hasattr(self.system, "sample_noise"))
+            if not ok:
+                raise InputError(
+                    "moment: source='system' needs a system with a known additive noise law "
+                    "(mean_next and sample_noise), e.g. kdrc.TCL(); got "
+                    f"{type(self.system).__name__}"
+                )
+
+    @property
+    def radii(self) -> tuple[float, ...]:
+        return (0.0,)
+
+    def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundMoment:
+        noise, system = None, None
+        if self.source == "system":
+            system = self.system
+            if isinstance(system, str):
+                from .systems import SYSTEMS
+
+                system = SYSTEMS[system]()
+            w = system.sample_noise(int(self.samples), np.random.default_rng(self.seed))
+            noise = (w.mean(axis=0), np.atleast_2d(np.cov(w, rowvar=False)))
+        return _BoundMoment(cme, self, noise, system)
+
+
+@dataclass(frozen=True, eq=False)
+class _BoundMoment:
+    cme: ConditionalMeanEmbedding
+    spec: Moment
+    noise: tuple | None
+    system: object = None
+    radii: tuple[float, ...] = (0.0,)
+
+    def worst_case(self, values, gram, actions, sense: Sense) -> np.ndarray:
+        V = _check(values, gram, 1)
+        Z = self.cme.transitions_.next_states
+        d = Z.shape[1]
+        acts = np.asarray(actions, dtype=float)
+        n = gram.shape[0]
+        out = np.empty((n, acts.shape[0], 1))
+        if self.noise is None:
+            # E[z], E[z zᵀ] under the CME weights (normalised when the embedding is)
+            lin = np.hstack([Z, (Z[:, :, None] * Z[:, None, :]).reshape(len(Z), d * d)])
+            mom = self.cme.expect(lin, gram=gram, actions=acts)  # (n, M, d + d²)
+        for j in range(acts.shape[0]):
+            if self.noise is None:
+                mean = mom[:, j, :d]
+                second = mom[:, j, d:].reshape(n, d, d)
+                cov = second - mean[:, :, None] * mean[:, None, :]
+                cov = _floor_psd(cov, Z)
+            else:
+                states = self._query_states(gram, n)
+                mean = self.system.mean_next(states, acts[j]) + self.noise[0]
+                cov = np.broadcast_to(self.noise[1], (n, d, d))
+            out[:, j, 0] = moment_worst_case(
+                V[:, 0], Z, mean, cov, self.spec.b, self.spec.c, sense=sense
+            )
+        return out
+
+    def _query_states(self, gram, n: int) -> np.ndarray:
+        states = getattr(gram, "states", None)
+        if states is None or len(states) != n:
+            raise InputError("moment with source='system' needs the query states")
+        return states
+
+
+def _floor_psd(cov: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """Symmetrise and floor the eigenvalues of estimated covariances at a small fraction
+    of the support's spread (CME weights can give slightly indefinite estimates)."""
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    floor = 1e-6 * max(float(np.var(Z, axis=0).max()), 1e-12)
+    s, U = np.linalg.eigh(cov)
+    s = np.maximum(s, floor)
+    return np.einsum("nij,nj,nkj->nik", U, s, U)
+
+
+AMBIGUITY_SETS["mmd-support"] = MMDSupport
+AMBIGUITY_SETS["moment"] = Moment

@@ -71,6 +71,7 @@ def bellman_step(
     gram: QueryGram | np.ndarray,
     actions: np.ndarray,
     terms: StageTerms,
+    extra_values: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One robust Bellman step at a batch of query states.
 
@@ -81,19 +82,24 @@ def bellman_step(
     gram : QueryGram or (n, m) array
         ``cme.query_gram(query states)``, wrapped to be reused across stages.
 
+    extra_values : (k, R) array, optional
+        Next-stage values at the ambiguity set's own support points, for sets
+        that declare ``extra_points`` (e.g. an mmd-support grid).
+
     Returns
     -------
     values : (n, R) array
     policy : (n, R) int array, index into ``actions``
     """
+    kw = {} if extra_values is None else {"extra_values": extra_values}
     if isinstance(problem, CostProblem):
-        W = terms.stage_cost[:, :, None] + bound.worst_case(v_next, gram, actions, "sup")
+        W = terms.stage_cost[:, :, None] + bound.worst_case(v_next, gram, actions, "sup", **kw)
         idx = np.argmin(W, axis=1)
         return np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :], idx
     # Decide on the unclipped bound and clip only the value: clipping is monotone, so the
     # value is the same, but a bound below 0 for every action still ranks the actions
     # (otherwise the tie would pick the first action whatever the data say).
-    W = bound.worst_case(v_next, gram, actions, "inf")
+    W = bound.worst_case(v_next, gram, actions, "inf", **kw)
     idx = np.argmax(W, axis=1)
     best = np.clip(np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :], 0.0, 1.0)
     if isinstance(problem, ReachAvoidProblem):
@@ -136,6 +142,8 @@ class DPResult:
         Values at the output points.
     policy_index : (R, N, G) int array
         Index into ``problem.actions`` of the policy at the output points.
+    support_values : (N + 1, k, R) array or None
+        Values at an ambiguity set's own support points (an mmd-support grid).
     """
 
     problem: Problem
@@ -148,6 +156,7 @@ class DPResult:
     policy_index: np.ndarray
     bound: BoundAmbiguity
     metadata: dict = field(default_factory=dict)
+    support_values: np.ndarray | None = None
 
     @property
     def horizon(self) -> int:
@@ -199,7 +208,10 @@ class DPResult:
                 self.sample_values[stage + 1],
                 self.cme.query_gram(X[sl]),
                 self.problem.action_array,
-                StageTerms(
+                extra_values=None
+                if self.support_values is None
+                else self.support_values[stage + 1],
+                terms=StageTerms(
                     *(
                         None if a is None else a[sl]
                         for a in (terms.inside, terms.target, terms.stage_cost)
@@ -293,8 +305,11 @@ def solve(
     tr = cme.transitions_
     m, N, R = tr.m, problem.horizon, len(bound.radii)
     P = np.empty((0, tr.state_dim)) if points is None else as_matrix(points, "points", tr.state_dim)
-    Q = np.vstack([tr.next_states, P])
+    extra = getattr(bound, "extra_points", None)
+    E = np.empty((0, tr.state_dim)) if extra is None else np.asarray(extra, dtype=float)
+    Q = np.vstack([tr.next_states, P, E])
     n = Q.shape[0]
+    G = P.shape[0]
     actions = problem.action_array
     terms_all = stage_terms(problem, Q)
 
@@ -311,14 +326,17 @@ def solve(
         )
 
     V = np.empty((N + 1, n, R))
-    pol = np.empty((N, n - m, R), dtype=np.int64)  # kept at the output points only
+    pol = np.empty((N, G, R), dtype=np.int64)  # kept at the output points only
     V[N] = terminal_values(problem, Q, terms_all)[:, None]
     for k in range(N - 1, -1, -1):
         v_next = V[k + 1, :m]
         for sl in blocks:
             gram = cache if cache is not None else cme.query_gram(Q[sl])
-            V[k, sl], idx = bellman_step(problem, bound, v_next, gram, actions, sub(terms_all, sl))
-            lo, hi = max(sl.start, m), max(sl.stop, m)
+            ev = None if extra is None else V[k + 1, m + G :]
+            V[k, sl], idx = bellman_step(
+                problem, bound, v_next, gram, actions, sub(terms_all, sl), extra_values=ev
+            )
+            lo, hi = min(max(sl.start, m), m + G), min(max(sl.stop, m), m + G)
             pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
         if progress is not None:
             progress(N - k, N)
@@ -329,10 +347,16 @@ def solve(
         radii=tuple(bound.radii),
         sample_values=V[:, :m].copy(),
         points=P,
-        values=np.ascontiguousarray(V[:, m:].transpose(2, 0, 1)),
+        values=np.ascontiguousarray(V[:, m : m + G].transpose(2, 0, 1)),
+        support_values=None if extra is None else V[:, m + G :].copy(),
         policy_index=np.ascontiguousarray(pol.transpose(2, 0, 1)),
         bound=bound,
         metadata={
+            **(
+                {"ambiguity_diagnostics": dict(bound.diagnostics)}
+                if getattr(bound, "diagnostics", None) is not None
+                else {}
+            ),
             **(
                 {"radius_calibration": bound.calibration.to_dict()}
                 if getattr(bound, "calibration", None) is not None

@@ -492,8 +492,8 @@ class ConditionalMeanEmbedding:
         self._check_fitted()
         Q = as_matrix(states, "states", self.transitions_.state_dim)
         if isinstance(self._factor, FeatureCME):
-            return QueryGram(None, self._factor.state_map.transform(Q, max_bytes), self.m)
-        return QueryGram(state_gram(self.kernel_.state, Q, self._X, max_bytes))
+            return QueryGram(None, self._factor.state_map.transform(Q, max_bytes), self.m, states=Q)
+        return QueryGram(state_gram(self.kernel_.state, Q, self._X, max_bytes), states=Q)
 
     def query_bytes(self, n: int) -> int:
         """Bytes of the query Gram (or query features) of ``n`` query states."""
@@ -644,6 +644,7 @@ class QueryGram:
     features: np.ndarray | None = None
     m: int | None = None
     cache: dict = field(default_factory=dict)
+    states: np.ndarray | None = None  # the query states, when known
 
     @property
     def shape(self) -> tuple[int, int]:

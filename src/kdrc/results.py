@@ -387,6 +387,11 @@ def save_result(
             "points": result.points,
             "radii": np.asarray(result.radii, dtype=float),
             "sample_values": result.sample_values,
+            **(
+                {"support_values": result.support_values}
+                if result.support_values is not None
+                else {}
+            ),
             "states": tr.states,
             "actions": tr.actions,
             "next_states": tr.next_states,
@@ -536,7 +541,13 @@ def load_result(directory: str | os.PathLike):
             )
         problem = cfg.build_problem()
         ambiguity = cfg.build_ambiguity()
-        bound = ambiguity.bind(cme)
+        bind_spec = ambiguity
+        if getattr(ambiguity, "radii", None) == "auto":
+            # the calibrated radius was saved: bind at it instead of re-running the bootstrap
+            bind_spec = dataclasses.replace(
+                ambiguity, radii=tuple(float(r) for r in arrays["radii"])
+            )
+        bound = bind_spec.bind(cme, problem.action_array)
     except ResultError:
         raise
     except KdrcError as exc:
@@ -555,6 +566,7 @@ def load_result(directory: str | os.PathLike):
         policy_index=arrays["policy_index"],
         bound=bound,
         metadata=metadata,
+        support_values=arrays["support_values"] if "support_values" in arrays else None,
     )
 
 

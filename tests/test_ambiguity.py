@@ -1,0 +1,108 @@
+"""The ambiguity sets inside the DP: orderings that must hold, and bad input."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+import kdrc
+from kdrc import (
+    TCL,
+    Box,
+    ConditionalMeanEmbedding,
+    Delta,
+    Gaussian,
+    MMDBall,
+    Nominal,
+    SafetyProblem,
+    StateActionKernel,
+    sample_transitions,
+    solve,
+)
+from kdrc.ambiguity import AMBIGUITY_SETS, MMDSupport, Moment
+from kdrc.errors import InputError, ShapeError
+
+GRID = np.linspace(19.0, 22.0, 7)[:, None]
+PROBLEM = SafetyProblem(horizon=2, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
+# the exact support solver costs milliseconds per query: keep the instance small
+RADII = (0.0, 0.1)
+
+
+@pytest.fixture(scope="module")
+def cme():
+    tr = sample_transitions(TCL(noise=stats.norm(0, 0.4)), 120, lower=[19], upper=[22], seed=2)
+    return ConditionalMeanEmbedding(StateActionKernel(Gaussian(100.0), Delta())).fit(tr)
+
+
+@pytest.fixture(scope="module")
+def support_result(cme):
+    return solve(PROBLEM, cme, MMDSupport(RADII, tol=1e-5), points=GRID)
+
+
+def test_registered_by_name():
+    assert AMBIGUITY_SETS["mmd-support"] is MMDSupport and AMBIGUITY_SETS["moment"] is Moment
+
+
+def test_support_ball_is_never_below_the_rkhs_ball_relaxation(cme, support_result):
+    """A set of genuine distributions inside the RKHS ball: its infimum is larger."""
+    ball = solve(PROBLEM, cme, MMDBall(RADII), points=GRID)
+    assert np.all(support_result.values[1:] >= ball.values[1:] - 1e-6)
+    assert np.all((support_result.values >= 0) & (support_result.values <= 1))
+
+
+def test_support_values_nonincreasing_in_radius(support_result):
+    assert np.all(np.diff(support_result.values[:, 0], axis=0) <= 1e-6)
+
+
+def test_support_certificates_are_reported(support_result):
+    diag = support_result.metadata["ambiguity_diagnostics"]
+    assert diag["solved"] > 0 and 0 <= diag["max_gap"] < 1e-3
+
+
+def test_custom_support_equal_to_the_next_states_is_close_and_conservative(cme, support_result):
+    """A user grid represents the centre ψ̂ on the grid by least squares and enlarges the
+    ball by the residual, so its values are lower (conservative) and close."""
+    grid_support = MMDSupport(RADII, support=cme.transitions_.next_states, tol=1e-5)
+    res = solve(PROBLEM, cme, grid_support, points=GRID)
+    assert res.support_values is not None
+    assert np.all(res.values <= support_result.values + 1e-4)
+    np.testing.assert_allclose(res.values, support_result.values, atol=0.03)
+
+
+def test_support_grid_of_wrong_dimension(cme):
+    with pytest.raises(ShapeError, match="support grid has dimension 2"):
+        solve(PROBLEM, cme, MMDSupport((0.1,), support=np.zeros((5, 2))), points=GRID)
+
+
+def test_moment_set_orderings(cme):
+    nominal = solve(PROBLEM, cme, Nominal(), points=GRID).values[0, 0]
+    small = solve(PROBLEM, cme, Moment(0.05, 1.2), points=GRID).values[0, 0]
+    large = solve(PROBLEM, cme, Moment(0.2, 2.0), points=GRID).values[0, 0]
+    assert np.all((large >= 0) & (large <= 1))
+    assert np.all(large <= small + 1e-9)  # a larger set has a smaller infimum
+    assert np.mean(small) <= np.mean(nominal) + 1e-9
+
+
+def test_moment_from_a_known_system(cme):
+    res = solve(PROBLEM, cme, Moment(0.1, 1.5, source="system", system="tcl"), points=GRID)
+    assert np.all((res.values >= 0) & (res.values <= 1))
+
+
+def test_moment_bad_input():
+    with pytest.raises(InputError, match="b must be >= 0"):
+        Moment(b=-0.1)
+    with pytest.raises(InputError, match="c must be >= 1"):
+        Moment(c=0.9)
+    with pytest.raises(InputError, match="known additive noise law"):
+        Moment(source="system")
+    with pytest.raises(InputError, match="unknown system"):
+        Moment(source="system", system="pendulum")
+
+
+def test_saved_results_with_the_new_sets_load_equal(cme, tmp_path):
+    for amb in (MMDSupport((0.05,), tol=1e-4), Moment(0.1, 1.5), MMDBall("auto", replicates=5)):
+        res = solve(PROBLEM, cme, amb, points=GRID)
+        out = tmp_path / amb.name
+        res.save(out)
+        back = kdrc.load_result(out)
+        assert back == res
+        np.testing.assert_allclose(back.value(GRID, 0), res.value(GRID, 0), atol=1e-9)
