@@ -53,6 +53,11 @@ def main() -> None:
     p.add_argument("--cells", type=int, default=2000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--methods",
+        default="nominal,mmd-ball,mmd-support,moment",
+        help="comma list of: nominal, mmd-ball, mmd-support, moment",
+    )
     args = p.parse_args()
 
     system = kdrc.TCL(noise=stats.norm(0.0, args.noise_sd))
@@ -74,14 +79,17 @@ def main() -> None:
             cme = kdrc.ConditionalMeanEmbedding(
                 kdrc.StateActionKernel(kdrc.Gaussian(100.0), kdrc.Delta())
             ).fit(data)
-            for name, amb in methods(args.confidence, args.replicates, args.seed + k).items():
+            chosen = methods(args.confidence, args.replicates, args.seed + k)
+            wanted = args.methods.split(",")
+            chosen = {n: a for n, a in chosen.items() if n.split(" ")[0] in wanted}
+            for name, amb in chosen.items():
                 res = kdrc.solve(problem, cme, amb, points=grid)
                 robust = res.values[0, 0][inside]
                 truth = grid_dp(
                     system, problem, 19.0, 22.0, cells=args.cells, policy=res.policy_fn()
                 ).value(xs)
                 rows.setdefault(name, []).append((robust, truth))
-                if "radius_calibration" in res.metadata and name == "mmd-ball":
+                if "radius_calibration" in res.metadata and not radii[k:]:
                     radii.append(res.radii[0])
     elapsed = time.perf_counter() - t0
 
@@ -89,8 +97,13 @@ def main() -> None:
         f"TCL, noise N(0, {args.noise_sd}²), horizon {args.horizon}, m = {args.samples}, "
         f"K = {args.datasets} data sets, {int(inside.sum())} grid points in S, "
         f"confidence {args.confidence} ({args.replicates} bootstrap replicates); "
-        f"bootstrap radius ε: median {np.median(radii):.3f} (range {min(radii):.3f}–"
-        f"{max(radii):.3f}); {elapsed:.0f} s"
+        + (
+            f"bootstrap radius ε: median {np.median(radii):.3f} (range {min(radii):.3f}–"
+            f"{max(radii):.3f}); "
+            if radii
+            else ""
+        )
+        + f"{elapsed:.0f} s"
     )
     print()
     print("| method | coverage | mean robust value | mean gap to optimum | mean policy loss |")
