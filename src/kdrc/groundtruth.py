@@ -318,6 +318,25 @@ def _wilson(successes: np.ndarray, n: int, z: float) -> tuple[np.ndarray, np.nda
     return lo, hi
 
 
+def _backup(kind, Q, costs, policy, k, X, acts, cont, in_t, rows):
+    """One Bellman backup on the grid from the continuation values ``Q`` (M, cells):
+    the optimal action (or the given policy's) and the new values."""
+    if kind == "cost":
+        Q = Q + costs
+    if policy is not None:
+        j = _action_indices(policy, k, X, acts)
+    elif kind == "cost":
+        j = Q.argmin(axis=0)
+    else:
+        j = Q.argmax(axis=0)
+    best = Q[j, rows]
+    if kind == "safety":
+        return np.where(cont, np.clip(best, 0.0, 1.0), 0.0), j
+    if kind == "reach-avoid":
+        return np.where(in_t, 1.0, np.where(cont, np.clip(best, 0.0, 1.0), 0.0)), j
+    return best, j
+
+
 def _action_indices(
     policy: Policy, stage: int, states: np.ndarray, actions: np.ndarray
 ) -> np.ndarray:
@@ -559,6 +578,7 @@ def grid_dp(
         means.append(f)
     P = _transition_matrices(means, edges, noise, clamp=(kind == "cost"))
 
+    costs = cont = in_t = None  # what the backup of this kind does not use
     if kind == "cost":
         costs = np.stack([problem.stage(X, a) for a in acts])  # (M, cells)
         check_finite(costs, "stage cost")
@@ -578,21 +598,7 @@ def grid_dp(
     for k in range(N - 1, -1, -1):
         Q = np.stack([Pa @ v for Pa in P])  # (M, cells)
         conts[k] = Q
-        if kind == "cost":
-            Q = Q + costs
-        if policy is not None:
-            j = _action_indices(policy, k, X, acts)
-        elif kind == "cost":
-            j = Q.argmin(axis=0)
-        else:
-            j = Q.argmax(axis=0)
-        best = Q[j, rows]
-        if kind == "safety":
-            v = np.where(cont, np.clip(best, 0.0, 1.0), 0.0)
-        elif kind == "reach-avoid":
-            v = np.where(in_t, 1.0, np.where(cont, np.clip(best, 0.0, 1.0), 0.0))
-        else:
-            v = best
+        v, j = _backup(kind, Q, costs, policy, k, X, acts, cont, in_t, rows)
         values[k] = v
         pol[k] = j
 
@@ -1265,6 +1271,7 @@ def grid_dp_nd(
         Vp = np.ascontiguousarray(np.transpose(V, order))
         return np.concatenate([_contract(f, Vp) for f in cache[j]])
 
+    costs = cont = in_t = None  # what the backup of this kind does not use
     if kind == "cost":
         costs = np.stack([problem.stage(X, a) for a in acts])  # (M, G)
         check_finite(costs, "stage cost")
@@ -1283,21 +1290,7 @@ def grid_dp_nd(
     for k in range(N - 1, -1, -1):
         Vg = v.reshape(shape)
         Q = np.stack([expectation(j, Vg) for j in range(M)])  # (M, G)
-        if kind == "cost":
-            Q = Q + costs
-        if policy is not None:
-            j = _action_indices(policy, k, X, acts)
-        elif kind == "cost":
-            j = Q.argmin(axis=0)
-        else:
-            j = Q.argmax(axis=0)
-        best = Q[j, rows]
-        if kind == "safety":
-            v = np.where(cont, np.clip(best, 0.0, 1.0), 0.0)
-        elif kind == "reach-avoid":
-            v = np.where(in_t, 1.0, np.where(cont, np.clip(best, 0.0, 1.0), 0.0))
-        else:
-            v = best
+        v, j = _backup(kind, Q, costs, policy, k, X, acts, cont, in_t, rows)
         values[k] = v
         pol[k] = j
 
