@@ -223,3 +223,16 @@ def test_solve_rejects_incompatible_inputs(fitted_sd05):
         res.policy(2, GRID)
     with pytest.raises(InputError, match=r"radius 0\.5 was not solved"):
         res.value(GRID, radius=0.5)
+
+
+def test_tied_robust_decisions_follow_the_nominal_q_value(fitted_sd05):
+    """With a radius so large that every robust bound is 0, every action ties; the tie is
+    broken by the nominal Q-value, so the policy is the nominal one, not 'first action'."""
+    _, _tr, cme = fitted_sd05
+    problem = SafetyProblem(horizon=6, actions=ACTIONS, safe_set=S)
+    nominal = solve(problem, cme, Nominal(), points=GRID)
+    huge = solve(problem, cme, MMDBall((50.0,)), points=GRID)
+    assert np.all(huge.values[0, :-1] == 0.0)
+    np.testing.assert_array_equal(huge.policy_index[0], nominal.policy_index[0])
+    assert len(np.unique(huge.policy_index[0][:, IN_S])) == 2  # both actions are used
+    np.testing.assert_array_equal(huge.policy(0, GRID)[:, 0], nominal.policy(0, GRID)[:, 0])

@@ -72,7 +72,9 @@ def bellman_step(
     actions: np.ndarray,
     terms: StageTerms,
     extra_values: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    tiebreak: np.ndarray | None = None,
+    return_q: bool = False,
+):
     """One robust Bellman step at a batch of query states.
 
     Parameters
@@ -81,31 +83,61 @@ def bellman_step(
         Next-stage values at the data's next states, one column per radius.
     gram : QueryGram or (n, m) array
         ``cme.query_gram(query states)``, wrapped to be reused across stages.
-
     extra_values : (k, R) array, optional
         Next-stage values at the ambiguity set's own support points, for sets
         that declare ``extra_points`` (e.g. an mmd-support grid).
+    tiebreak : (n, M) array, optional
+        A secondary key: among the actions whose robust bound is optimal (to a
+        relative 1e-9), the one with the best ``tiebreak`` (the nominal Q-value)
+        is taken.  Without it, ties go to the first action.
+    return_q : bool
+        Also return the (unclipped) Q-values ``(n, M, R)``.
 
     Returns
     -------
     values : (n, R) array
     policy : (n, R) int array, index into ``actions``
+    q : (n, M, R) array, only with ``return_q``
     """
     kw = {} if extra_values is None else {"extra_values": extra_values}
-    if isinstance(problem, CostProblem):
+    cost = isinstance(problem, CostProblem)
+    if cost:
         W = terms.stage_cost[:, :, None] + bound.worst_case(v_next, gram, actions, "sup", **kw)
-        idx = np.argmin(W, axis=1)
-        return np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :], idx
-    # Decide on the unclipped bound and clip only the value: clipping is monotone, so the
-    # value is the same, but a bound below 0 for every action still ranks the actions
-    # (otherwise the tie would pick the first action whatever the data say).
-    W = bound.worst_case(v_next, gram, actions, "inf", **kw)
-    idx = np.argmax(W, axis=1)
-    best = np.clip(np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :], 0.0, 1.0)
-    if isinstance(problem, ReachAvoidProblem):
-        go_on = (terms.inside & ~terms.target)[:, None]
-        return np.where(terms.target[:, None], 1.0, np.where(go_on, best, 0.0)), idx
-    return np.where(terms.inside[:, None], best, 0.0), idx
+    else:
+        # Decide on the unclipped bound and clip only the value: clipping is monotone, so
+        # the value is the same, but bounds below 0 for every action still rank them.
+        W = bound.worst_case(v_next, gram, actions, "inf", **kw)
+    idx = _choose(W, tiebreak, maximize=not cost)
+    best = np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :]
+    if cost:
+        vals = best
+    else:
+        best = np.clip(best, 0.0, 1.0)
+        if isinstance(problem, ReachAvoidProblem):
+            go_on = (terms.inside & ~terms.target)[:, None]
+            vals = np.where(terms.target[:, None], 1.0, np.where(go_on, best, 0.0))
+        else:
+            vals = np.where(terms.inside[:, None], best, 0.0)
+    return (vals, idx, W) if return_q else (vals, idx)
+
+
+def _choose(W: np.ndarray, tiebreak: np.ndarray | None, maximize: bool) -> np.ndarray:
+    """Optimal action per query and radius, ties broken by ``tiebreak`` (n, M)."""
+    sign = 1.0 if maximize else -1.0
+    if tiebreak is None:
+        return np.argmax(sign * W, axis=1)
+    best = np.max(sign * W, axis=1, keepdims=True)
+    tied = sign * W >= best - 1e-9 * np.maximum(1.0, np.abs(best))
+    key = np.where(tied, sign * tiebreak[:, :, None], -np.inf)
+    return np.argmax(key, axis=1)
+
+
+def _nominal_q(problem, cme, v_nom_next, gram, actions, terms) -> tuple[np.ndarray, np.ndarray]:
+    """Nominal values and Q-values at the queries: the tie-break of robust decisions."""
+    vals, _, q = bellman_step(
+        problem, Nominal().bind(cme), v_nom_next[:, None], gram, actions, terms, return_q=True
+    )
+    return vals[:, 0], q[:, :, 0]
 
 
 def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding) -> None:
@@ -144,6 +176,9 @@ class DPResult:
         Index into ``problem.actions`` of the policy at the output points.
     support_values : (N + 1, k, R) array or None
         Values at an ambiguity set's own support points (an mmd-support grid).
+    tiebreak_values : (N + 1, m) array or None
+        Nominal values at the data's next states; robust decisions that tie are
+        broken by the nominal Q-value (robust sets only).
     """
 
     problem: Problem
@@ -157,6 +192,7 @@ class DPResult:
     bound: BoundAmbiguity
     metadata: dict = field(default_factory=dict)
     support_values: np.ndarray | None = None
+    tiebreak_values: np.ndarray | None = None
 
     @property
     def horizon(self) -> int:
@@ -202,21 +238,34 @@ class DPResult:
         step = max(1, int(max_bytes // per_row))
         for start in range(0, X.shape[0], step):
             sl = slice(start, min(start + step, X.shape[0]))
+            sub_terms = StageTerms(
+                *(
+                    None if a is None else a[sl]
+                    for a in (terms.inside, terms.target, terms.stage_cost)
+                )
+            )
+            gram = self.cme.query_gram(X[sl])
+            qn = None
+            if self.tiebreak_values is not None:
+                _, qn = _nominal_q(
+                    self.problem,
+                    self.cme,
+                    self.tiebreak_values[stage + 1],
+                    gram,
+                    self.problem.action_array,
+                    sub_terms,
+                )
             vals[sl], idx[sl] = bellman_step(
                 self.problem,
                 self.bound,
                 self.sample_values[stage + 1],
-                self.cme.query_gram(X[sl]),
+                gram,
                 self.problem.action_array,
+                sub_terms,
                 extra_values=None
                 if self.support_values is None
                 else self.support_values[stage + 1],
-                terms=StageTerms(
-                    *(
-                        None if a is None else a[sl]
-                        for a in (terms.inside, terms.target, terms.stage_cost)
-                    )
-                ),
+                tiebreak=qn,
             )
         return vals, idx
 
@@ -328,13 +377,22 @@ def solve(
     V = np.empty((N + 1, n, R))
     pol = np.empty((N, G, R), dtype=np.int64)  # kept at the output points only
     V[N] = terminal_values(problem, Q, terms_all)[:, None]
+    # Robust decisions that tie (e.g. every bound 0) are broken by the nominal Q-value.
+    track = not isinstance(ambiguity, Nominal)
+    Vn = np.empty((N + 1, n)) if track else None
+    if track:
+        Vn[N] = V[N, :, 0]
     for k in range(N - 1, -1, -1):
         v_next = V[k + 1, :m]
         for sl in blocks:
             gram = cache if cache is not None else cme.query_gram(Q[sl])
             ev = None if extra is None else V[k + 1, m + G :]
+            terms = sub(terms_all, sl)
+            qn = None
+            if track:
+                Vn[k, sl], qn = _nominal_q(problem, cme, Vn[k + 1, :m], gram, actions, terms)
             V[k, sl], idx = bellman_step(
-                problem, bound, v_next, gram, actions, sub(terms_all, sl), extra_values=ev
+                problem, bound, v_next, gram, actions, terms, extra_values=ev, tiebreak=qn
             )
             lo, hi = min(max(sl.start, m), m + G), min(max(sl.stop, m), m + G)
             pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
@@ -349,6 +407,7 @@ def solve(
         points=P,
         values=np.ascontiguousarray(V[:, m : m + G].transpose(2, 0, 1)),
         support_values=None if extra is None else V[:, m + G :].copy(),
+        tiebreak_values=None if Vn is None else Vn[:, :m].copy(),
         policy_index=np.ascontiguousarray(pol.transpose(2, 0, 1)),
         bound=bound,
         metadata={

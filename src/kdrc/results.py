@@ -392,6 +392,11 @@ def save_result(
                 if result.support_values is not None
                 else {}
             ),
+            **(
+                {"tiebreak_values": result.tiebreak_values}
+                if result.tiebreak_values is not None
+                else {}
+            ),
             "states": tr.states,
             "actions": tr.actions,
             "next_states": tr.next_states,
@@ -567,6 +572,7 @@ def load_result(directory: str | os.PathLike):
         bound=bound,
         metadata=metadata,
         support_values=arrays["support_values"] if "support_values" in arrays else None,
+        tiebreak_values=arrays["tiebreak_values"] if "tiebreak_values" in arrays else None,
     )
 
 
