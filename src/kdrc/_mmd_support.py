@@ -99,7 +99,8 @@ from typing import Literal
 
 import numpy as np
 
-from .errors import InputError, NumericalError, ShapeError
+from .errors import InputError, ShapeError
+from .lowrank import pivoted_cholesky  # re-exported: the support factor
 
 #: Diagnostics (benchmarks): IPM iterations, and with ``_TRACE`` per-round pool sizes.
 _TRACE = False
@@ -120,83 +121,6 @@ __all__ = [
 # ---------------------------------------------------------------------------
 # Low-rank factor
 # ---------------------------------------------------------------------------
-
-
-def _kernel_diag(kernel, Z: np.ndarray) -> np.ndarray:
-    diag = getattr(kernel, "diag", None)
-    if callable(diag):
-        return np.asarray(diag(Z), dtype=float).reshape(-1)
-    return np.array([float(kernel.matrix(Z[i : i + 1], Z[i : i + 1])[0, 0]) for i in range(len(Z))])
-
-
-def pivoted_cholesky(
-    kernel, Z, tol: float = 1e-10, max_rank: int | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Low-rank factor ``K ≈ F Fᵀ`` of a kernel Gram matrix by pivoted Cholesky.
-
-    Only the ``rank`` pivot columns ``kernel.matrix(Z, Z[[j]])`` are evaluated;
-    the ``m × m`` Gram matrix is never formed.
-
-    Parameters
-    ----------
-    kernel : Kernel
-        Any object with ``matrix(X, Y)`` (and optionally ``diag(X)``).
-    Z : (m, d) or (m,) array
-        Support points.
-    tol : float
-        Stop when the largest residual diagonal entry ``(K − F Fᵀ)_ii`` is at most
-        ``tol`` times the largest diagonal entry of ``K``.
-    max_rank : int, optional
-        Upper bound on the rank (default ``m``).
-
-    Returns
-    -------
-    F : (m, r) array
-        The factor; ``F[pivots]`` is lower triangular.  ``K − F Fᵀ`` is positive
-        semidefinite with diagonal at most ``tol · max(diag K)``.
-    pivots : (r,) int array
-        The pivot indices, in the order chosen.
-
-    Raises
-    ------
-    InputError
-        If ``tol`` is negative or ``max_rank`` is not positive.
-    """
-    Z = np.asarray(Z, dtype=float)
-    if Z.ndim == 1:
-        Z = Z[:, None]
-    if Z.ndim != 2:
-        raise ShapeError(f"Z: expected a 2-D array (m, d), got shape {Z.shape}")
-    if not np.isfinite(tol) or tol < 0:
-        raise InputError(f"tol must be a finite number >= 0, got {tol!r}")
-    m = Z.shape[0]
-    max_rank = m if max_rank is None else int(max_rank)
-    if max_rank < 1:
-        raise InputError(f"max_rank must be >= 1, got {max_rank!r}")
-    max_rank = min(max_rank, m)
-    d = _kernel_diag(kernel, Z).copy()
-    if d.shape != (m,) or not np.all(np.isfinite(d)):
-        raise NumericalError("kernel diagonal is not finite")
-    scale = float(d.max()) if m else 0.0
-    F = np.zeros((m, max_rank))
-    pivots: list[int] = []
-    thresh = tol * scale
-    for k in range(max_rank):
-        j = int(np.argmax(d))
-        if d[j] <= thresh or d[j] <= 0.0:
-            break
-        col = np.asarray(kernel.matrix(Z, Z[j : j + 1]), dtype=float).reshape(m)
-        col -= F[:, :k] @ F[j, :k]
-        piv = np.sqrt(d[j])
-        col /= piv
-        col[pivots] = 0.0  # exact zeros above the diagonal of F[pivots]
-        F[:, k] = col
-        pivots.append(j)
-        d -= col * col
-        d[j] = 0.0
-        np.maximum(d, 0.0, out=d)
-    r = len(pivots)
-    return np.ascontiguousarray(F[:, :r]), np.asarray(pivots, dtype=np.intp)
 
 
 def _factor_from_gram(K: np.ndarray) -> np.ndarray:

@@ -20,12 +20,13 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from ._mmd_support import pivoted_cholesky, support_worst_case
+from ._mmd_support import support_worst_case
 from ._moment import moment_worst_case
 from ._validation import nonnegative, positive
 from .calibration import bootstrap_radius, check_confidence
 from .embedding import ConditionalMeanEmbedding
 from .errors import InputError, ShapeError
+from .lowrank import pivoted_cholesky
 from .rkhs import RKHSNorm
 
 Sense = Literal["inf", "sup"]

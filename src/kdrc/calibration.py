@@ -29,8 +29,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ._mmd_support import pivoted_cholesky
 from .errors import InputError
+from .lowrank import pivoted_cholesky
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,12 @@ class StageTerms:
     target: np.ndarray | None = None  # target membership (n,) for reach-avoid
     stage_cost: np.ndarray | None = None  # (n, M) for cost problems
 
+    def rows(self, sl: slice) -> StageTerms:
+        """The terms of the queries ``sl``."""
+        return StageTerms(
+            *(None if a is None else a[sl] for a in (self.inside, self.target, self.stage_cost))
+        )
+
 
 def stage_terms(problem: Problem, states: np.ndarray) -> StageTerms:
     """Evaluate safe set, target and stage costs at ``states``."""
@@ -238,12 +244,7 @@ class DPResult:
         step = max(1, int(max_bytes // per_row))
         for start in range(0, X.shape[0], step):
             sl = slice(start, min(start + step, X.shape[0]))
-            sub_terms = StageTerms(
-                *(
-                    None if a is None else a[sl]
-                    for a in (terms.inside, terms.target, terms.stage_cost)
-                )
-            )
+            sub_terms = terms.rows(sl)
             gram = self.cme.query_gram(X[sl])
             qn = None
             if self.tiebreak_values is not None:
@@ -369,11 +370,6 @@ def solve(
         else list(row_blocks(n, m, max(2**26, max_cache_bytes // 4)))
     )
 
-    def sub(t: StageTerms, sl: slice) -> StageTerms:
-        return StageTerms(
-            *(None if a is None else a[sl] for a in (t.inside, t.target, t.stage_cost))
-        )
-
     V = np.empty((N + 1, n, R))
     pol = np.empty((N, G, R), dtype=np.int64)  # kept at the output points only
     V[N] = terminal_values(problem, Q, terms_all)[:, None]
@@ -387,7 +383,7 @@ def solve(
         for sl in blocks:
             gram = cache if cache is not None else cme.query_gram(Q[sl])
             ev = None if extra is None else V[k + 1, m + G :]
-            terms = sub(terms_all, sl)
+            terms = terms_all.rows(sl)
             qn = None
             if track:
                 Vn[k, sl], qn = _nominal_q(problem, cme, Vn[k + 1, :m], gram, actions, terms)

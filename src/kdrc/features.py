@@ -22,7 +22,6 @@ from typing import Literal
 import numpy as np
 from scipy.cluster.vq import kmeans2
 
-from ._mmd_support import pivoted_cholesky
 from ._validation import as_matrix
 from .errors import InputError
 from .kernels import (
@@ -34,6 +33,7 @@ from .kernels import (
     Matern52,
     row_blocks,
 )
+from .lowrank import pivoted_cholesky
 
 
 @dataclass(frozen=True)
