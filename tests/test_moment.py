@@ -137,3 +137,150 @@ def test_input_errors():
         moment_worst_case(v, Z, mean, var, 0.1, 1.5, sense="max")
     with pytest.raises(InputError, match="exact only for d = 1"):
         moment_worst_case(v, np.c_[Z, Z], np.c_[mean, mean], np.eye(2), 0.1, 1.5, method="lp")
+
+
+# ------------------------------------------------- the vectorised exact d = 1 solver
+
+
+def _random_instance(seed: int, m: int, q: int, *, ties: bool = False, step: bool = False):
+    rng = np.random.default_rng(seed)
+    Z = rng.uniform(18.5, 22.5, m)
+    if ties:  # repeated support points
+        Z[: m // 4] = Z[m // 4 : 2 * (m // 4)]
+    if step:  # a safety-like value: 0 outside [19, 22], smooth inside
+        v = np.where((Z >= 19.0) & (Z <= 22.0), 0.5 + 0.5 * np.sin(3 * Z), 0.0)
+    else:
+        v = rng.uniform(0.0, 1.0, m)
+    mean = rng.uniform(18.0, 23.0, q)  # some outside the support: restoration
+    var = rng.uniform(0.01, 0.08, q)
+    return Z, v, mean, var
+
+
+@pytest.mark.parametrize("sense", ["inf", "sup"])
+@pytest.mark.parametrize(
+    "seed,m,q,b,c,kw",
+    [
+        (10, 30, 25, 0.1, 1.5, {}),
+        (11, 200, 60, 0.0, 1.0, {}),
+        (12, 200, 60, 0.3, 4.0, {"ties": True}),
+        (13, 500, 80, 0.05, 1.2, {"step": True}),
+        (14, 8, 30, 0.02, 1.0, {}),
+    ],
+)
+def test_simplex_matches_highs(sense, seed, m, q, b, c, kw):
+    Z, v, mean, var = _random_instance(seed, m, q, **kw)
+    sol = moment_worst_case(v, Z, mean, var, b, c, sense=sense, full_output=True)
+    ref = moment_worst_case(v, Z, mean, var, b, c, sense=sense, batch="loop", full_output=True)
+    np.testing.assert_allclose(sol.values, ref.values, atol=1e-7)
+    np.testing.assert_allclose(sol.relax, ref.relax, rtol=1e-6, atol=1e-9)
+    # certificates: the feasible weights attain the value, the dual bound is on the other side
+    span = np.ptp(v)
+    assert np.all(sol.gap <= 1e-9 * span + 1e-15)
+    if sense == "inf":
+        assert np.all(sol.bound <= sol.values + 1e-12)
+    else:
+        assert np.all(sol.bound >= sol.values - 1e-12)
+    W = sol.weights
+    bq = b + sol.relax * np.sqrt(var)
+    S = (c + sol.relax) * var
+    D = Z[None, :] - mean[:, None]
+    assert np.all(W >= 0)
+    np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-9)
+    assert np.all(np.abs((W * D).sum(axis=1)) <= bq * (1 + 1e-9) + 1e-12)
+    assert np.all((W * D**2).sum(axis=1) <= S * (1 + 1e-9) + 1e-12)
+    np.testing.assert_allclose(W @ v, sol.values, atol=1e-12)
+
+
+def test_simplex_restoration_is_the_phase_one_lp():
+    from kdrc._moment import _phase1, _restoration_1d
+
+    rng = np.random.default_rng(20)
+    for _ in range(10):
+        Z = np.sort(rng.uniform(0.0, 1.0, int(rng.integers(2, 12))))
+        mean = rng.uniform(-0.3, 1.3, 15)
+        sig = rng.uniform(0.005, 0.1, 15)
+        b, c = float(rng.uniform(0.0, 0.05)), float(rng.uniform(1.0, 2.0))
+        t = _restoration_1d(Z, mean, sig, b, c)
+        ref = [
+            _phase1(Z[:, None], mean[i : i + 1], np.array([[sig[i] ** 2]]), np.array([b]), c, None)
+            for i in range(15)
+        ]
+        np.testing.assert_allclose(t, ref, rtol=1e-7, atol=1e-9)
+
+
+def test_simplex_many_queries_warm_start_and_units():
+    # enough queries for the neighbour warm start (every 32nd, every 4th, the rest)
+    from kdrc._moment import MomentWarmStart
+
+    Z, v, mean, var = _random_instance(30, 700, 500, step=True)
+    mean = np.sort(mean)
+    warm = MomentWarmStart()
+    first = moment_worst_case(v, Z, mean, var, 0.1, 1.5, warm=warm)
+    sub = np.arange(0, 500, 7)
+    ref = moment_worst_case(v, Z, mean[sub], var[sub], 0.1, 1.5, batch="loop")
+    np.testing.assert_allclose(first[sub], ref, atol=1e-7)
+    # the next stage's values, from the previous optimal bases: the same optimum
+    v2 = np.clip(v + 0.05 * np.cos(5 * Z), 0.0, 1.0)
+    cold = moment_worst_case(v2, Z, mean, var, 0.1, 1.5)
+    hot = moment_worst_case(v2, Z, mean, var, 0.1, 1.5, warm=warm)
+    np.testing.assert_allclose(hot, cold, atol=2e-9)
+    assert warm.basis is not None and warm.basis.shape == (500, 4)
+    # a warm start of other queries is ignored
+    other = moment_worst_case(v2, Z, mean[::-1], var[::-1], 0.1, 1.5, warm=warm)
+    np.testing.assert_allclose(other[::-1], cold, atol=2e-9)
+    # units: z, m̂, b in mK, variances in mK², the same LP
+    k = 1000.0
+    scaled = moment_worst_case(v, k * Z, k * mean, k**2 * var, k * 0.1, 1.5)
+    np.testing.assert_allclose(scaled, first, atol=2e-9)
+
+
+def test_simplex_constant_values_and_nan_mode():
+    Z, _, mean, var = _random_instance(40, 50, 12)
+    sol = moment_worst_case(np.full(50, 0.25), Z, mean, var, 0.1, 1.5, full_output=True)
+    np.testing.assert_allclose(sol.values, 0.25, atol=1e-15)
+    assert np.all(sol.gap <= 1e-15)
+    far = np.r_[mean, 10.0]
+    vals = moment_worst_case(
+        np.linspace(0, 1, 50),
+        Z,
+        far,
+        np.r_[var, 0.05],
+        0.1,
+        1.5,
+        on_infeasible="nan",
+        full_output=True,
+    )
+    restored = moment_worst_case(
+        np.linspace(0, 1, 50), Z, far, np.r_[var, 0.05], 0.1, 1.5, full_output=True
+    )
+    assert restored.relax[-1] > 0 and np.all(vals.relax == 0.0)
+    np.testing.assert_array_equal(np.isnan(vals.values), restored.relax > 0)
+    ok = restored.relax == 0
+    np.testing.assert_allclose(vals.values[ok], restored.values[ok], atol=1e-12)
+
+
+def test_batch_and_tol_errors():
+    Z, v, mean, var = _scalar(7)
+    with pytest.raises(InputError, match="batch"):
+        moment_worst_case(v, Z, mean, var, 0.1, 1.5, batch="nope")
+    with pytest.raises(InputError, match="tol"):
+        moment_worst_case(v, Z, mean, var, 0.1, 1.5, tol=0.0)
+    with pytest.raises(InputError, match="simplex"):
+        moment_worst_case(v, np.c_[Z, Z], np.c_[mean, mean], np.eye(2), 0.1, 1.5, batch="simplex")
+
+
+def test_simplex_falls_back_to_highs(monkeypatch):
+    # queries the vectorised simplex does not certify are solved by HiGHS, with a dual bound
+    import kdrc._moment as mom
+
+    def broken(line, mh, S, bq, basis, pool, tol_rc, **kw):
+        n = mh.size
+        return basis, np.zeros((n, 4)), np.full(n, -np.inf), pool, np.full(n, -1, np.int8)
+
+    Z, v, mean, var = _random_instance(50, 120, 15)
+    ref = moment_worst_case(v, Z, mean, var, 0.1, 1.5, batch="loop")
+    monkeypatch.setattr(mom, "_cg_1d", broken)
+    sol = moment_worst_case(v, Z, mean, var, 0.1, 1.5, full_output=True)
+    np.testing.assert_allclose(sol.values, ref, atol=1e-7)
+    assert np.all(sol.bound <= sol.values + 1e-7) and np.all(sol.gap <= 1e-6)
+    np.testing.assert_allclose(sol.weights @ v, sol.values, atol=1e-12)

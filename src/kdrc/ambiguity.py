@@ -21,7 +21,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from ._mmd_support import support_worst_case
-from ._moment import moment_worst_case
+from ._moment import MomentWarmStart, moment_worst_case
 from ._validation import nonnegative, positive
 from .calibration import bootstrap_radius, check_confidence
 from .embedding import ConditionalMeanEmbedding
@@ -422,6 +422,8 @@ class _BoundMoment:
     noise: tuple | None
     system: object = None
     radii: tuple[float, ...] = (0.0,)
+    # optimal bases per (query block, action, sense), reused by the next stage
+    _warm: dict = field(default_factory=dict)
 
     def worst_case(self, values, gram, actions, sense: Sense) -> np.ndarray:
         V = _check(values, gram, 1)
@@ -444,8 +446,9 @@ class _BoundMoment:
                 states = self._query_states(gram, n)
                 mean = self.system.mean_next(states, acts[j]) + self.noise[0]
                 cov = np.broadcast_to(self.noise[1], (n, d, d))
+            warm = self._warm.setdefault((id(gram), j, sense), MomentWarmStart())
             out[:, j, 0] = moment_worst_case(
-                V[:, 0], Z, mean, cov, self.spec.b, self.spec.c, sense=sense
+                V[:, 0], Z, mean, cov, self.spec.b, self.spec.c, sense=sense, warm=warm
             )
         return out
 
