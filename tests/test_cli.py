@@ -307,6 +307,7 @@ def test_reproduce_reduced(tmp_path):
         "tcl.csv",
         "paper.toml",
         "defaults.toml",
+        "moment.toml",
         "reproduce.png",
         "summary.csv",
         "values.csv",
@@ -314,19 +315,45 @@ def test_reproduce_reduced(tmp_path):
         "metadata.json",
     ):
         assert (out / f).is_file(), f
-    assert "MAE" in res.stdout and "paper" in res.stdout and "defaults" in res.stdout
+    assert "MAE" in res.stdout and all(k in res.stdout for k in ("paper", "defaults", "moment"))
     summary = (out / "summary.csv").read_text().splitlines()
     assert summary[0].startswith("method,radius,mae,mae_in_S")
-    assert len(summary) == 1 + 2 * 3
+    assert len(summary) == 1 + 2 * 3 + 1
+    assert any(row.startswith("moment,0.0,") for row in summary[1:])
     paper = load_result(out / "paper")
     assert paper.cme.kernel_.combine == "sum" and paper.cme.lambda_eff_ == 200.0
     assert paper.radii == (0.0, 0.01, 0.05) and paper.points.shape == (35, 1)
     defaults = load_result(out / "defaults")
     assert defaults.cme.kernel_.combine == "product"
+    # the moment set (Yang 2018), the paper's red curve, on the default embedding
+    moment = load_result(out / "moment")
+    assert moment.ambiguity.name == "moment" and moment.radii == (0.0,)
+    assert (moment.ambiguity.b, moment.ambiguity.c) == (0.1, 1.5)
+    assert moment.ambiguity.source == "system" and moment.ambiguity.system == "tcl"
+    assert moment.cme.kernel_ == defaults.cme.kernel_
+    assert moment.cme.lambda_eff_ == defaults.cme.lambda_eff_
+    mv, nominal = moment.values[0], defaults.values[0]  # (N + 1, G); nominal: ε = 0
+    x = moment.points[:, 0]
+    assert np.all((mv >= 0.0) & (mv <= 1.0))
+    assert np.all(mv[:, (x < 19.0) | (x > 22.0)] == 0.0)
+    # The moment set holds genuine distributions on the next states, so its Bellman
+    # operator is monotone: the safety value falls with the number of steps to go.
+    assert np.all(np.diff(mv, axis=0) >= -1e-9)
+    # Below the nominal (ε = 0) value at every grid point -- observed, not implied: the
+    # set does not contain the CME's weights (signed at every query, and their mean and
+    # spread about the system's moments exceed b and c·σ̂² at some queries), so this is a
+    # regression check of this data set (the margin inside S is about 0.4).
+    assert np.all(mv[0] <= nominal[0] + 1e-9)
+    values_csv = (out / "values.csv").read_text().splitlines()
+    assert sum(line.startswith("moment,") for line in values_csv) == 35
     # the problem files written there solve again
     again = run("solve", out / "paper.toml", "--out", tmp_path / "again", "-q")
     assert again.exit_code == 0, again.output
     assert load_result(tmp_path / "again") == paper
+    # ... also the moment method's, whose embedding was shared with defaults: a fresh fit
+    again = run("solve", out / "moment.toml", "--out", tmp_path / "again-moment", "-q")
+    assert again.exit_code == 0, again.output
+    assert load_result(tmp_path / "again-moment") == moment
     # a second run refuses the folder, and with --force keeps the user's files
     (out / "mine.txt").write_text("keep")
     assert_fails(run("reproduce", "tcl", "--out", out, "--samples", 50), "not empty")

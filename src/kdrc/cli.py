@@ -1246,6 +1246,9 @@ TCL_GRID = (18.0, 23.0, 35)
 TCL_SAFE = (19.0, 22.0)
 TCL_RADII = (0.0, 0.01, 0.05)
 TCL_HORIZON = 18
+TCL_MOMENT = (0.1, 1.5)  # (b, c) of the paper's moment-set comparison
+#: Methods drawn as one reference curve in every panel of reproduce.png (name -> colour).
+TCL_REFERENCE = {"moment": "tab:red"}
 
 
 def _tcl_methods(data_file: str) -> dict[str, tuple[str, dict]]:
@@ -1282,9 +1285,22 @@ def _tcl_methods(data_file: str) -> dict[str, tuple[str, dict]]:
             "normalize": False,
         },
     }
+    # Yang's (2018) moment set around the known system's mean and noise covariance, the
+    # paper's red curve; the library-default embedding only breaks tied decisions.
+    moment = {
+        **base,
+        "ambiguity": {
+            "type": "moment",
+            "b": TCL_MOMENT[0],
+            "c": TCL_MOMENT[1],
+            "source": "system",
+            "system": "tcl",
+        },
+    }
     return {
         "paper": ("paper's settings (sum kernel, λ = 200)", paper),
         "defaults": ("library defaults", dict(base)),
+        "moment": (f"moment (Yang 2018), b = {TCL_MOMENT[0]:g}, c = {TCL_MOMENT[1]:g}", moment),
     }
 
 
@@ -1300,12 +1316,22 @@ def reproduce_tcl(
 ) -> dict:
     """Run the paper's TCL experiment and write it to ``out``.
 
+    Three methods: the MMD ball (radii 0, 0.01, 0.05) with the paper's
+    settings (``paper``) and with the library's defaults (``defaults``), and
+    the moment set of Yang (2018) with b = 0.1, c = 1.5 around the known
+    system's mean and noise covariance (``moment``, the paper's red curve; its
+    only "radius" is 0, and it uses the default embedding only to break tied
+    decisions).  Methods with the same data, kernel and embedding sections
+    share one fitted embedding (``moment`` reuses ``defaults``'; its result
+    metadata say so and its ``fit_seconds`` is empty).
+
     Writes ``tcl.csv`` (the transitions), one problem file and one result
     folder per method (``paper.toml`` / ``paper/``, ``defaults.toml`` /
-    ``defaults/``), ``groundtruth.csv``, ``values.csv`` (method, radius,
-    temperature, value, ground truth), ``summary.csv`` (mean absolute error
-    against the ground truth per method and radius), ``reproduce.png`` and
-    ``metadata.json``, atomically.
+    ``defaults/``, ``moment.toml`` / ``moment/``), ``groundtruth.csv``,
+    ``values.csv`` (method, radius, temperature, value, ground truth),
+    ``summary.csv`` (mean absolute error against the ground truth per method
+    and radius), ``reproduce.png`` (one panel per MMD-ball method, the moment
+    set drawn in red in each) and ``metadata.json``, atomically.
 
     Returns
     -------
@@ -1340,12 +1366,18 @@ def reproduce_tcl(
         results: dict[str, Any] = {}
         titles: dict[str, str] = {}
         timing: dict[str, dict] = {}
+        fitted: dict[str, tuple[str, Any]] = {}  # data, kernel and embedding -> (method, cme)
         for name, (title, doc) in _tcl_methods("tcl.csv").items():
             doc = {**doc, "embedding": {**doc.get("embedding", {}), "seed": seed}}
             atomic_write_text(tmp / f"{name}.toml", tomli_w.dumps(doc))
             cfg = parse_config(doc, base_dir=tmp, source=f"{name}.toml")
+            key = tomli_w.dumps({k: doc[k] for k in ("data", "kernel", "embedding") if k in doc})
+            shared = fitted.get(key)
             cb, times = rep.solver(f"{name}: ")
-            res = solve_config(cfg, transitions=tr, progress=cb)
+            res = solve_config(
+                cfg, transitions=tr, progress=cb, cme=None if shared is None else shared[1]
+            )
+            fitted.setdefault(key, (name, res.cme))
             with rep.step(f"{name}: writing the result"):
                 save_result(
                     res,
@@ -1356,6 +1388,7 @@ def reproduce_tcl(
                         "method": name,
                         "fit_seconds": times.get("fit_seconds"),
                         "solve_seconds": times.get("solve_seconds"),
+                        **({} if shared is None else {"embedding_fitted_by": shared[0]}),
                     },
                 )
             results[name], titles[name], timing[name] = res, title, times
@@ -1404,10 +1437,19 @@ def reproduce_tcl(
             )
             fig = plot_reproduce(
                 x,
-                {titles[n]: (res.radii, res.values[:, 0]) for n, res in results.items()},
+                {
+                    titles[n]: (res.radii, res.values[:, 0])
+                    for n, res in results.items()
+                    if n not in TCL_REFERENCE
+                },
                 (dense[:, 0], truth_dense),
                 TCL_SAFE,
                 errors={titles[n]: errors[n] for n in results},
+                references={
+                    titles[n]: (res.values[0, 0], TCL_REFERENCE[n])
+                    for n, res in results.items()
+                    if n in TCL_REFERENCE
+                },
             )
             save_figure(fig, tmp / "reproduce.png")
             meta = {

@@ -95,7 +95,7 @@ import tomli_w
 from .ambiguity import AMBIGUITY_SETS
 from .data import Transitions
 from .embedding import ConditionalMeanEmbedding, default_state_kernel
-from .errors import ConfigError, DataError, KdrcError, ResultError
+from .errors import ConfigError, DataError, InputError, KdrcError, ResultError
 from .features import Nystrom, RandomFourier
 from .kernels import KERNELS, StateActionKernel, kernel_from_dict, kernel_to_dict
 from .problems import Box, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
@@ -1338,6 +1338,7 @@ def solve_config(
     *,
     transitions: Transitions | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    cme: ConditionalMeanEmbedding | None = None,
 ):
     """Read the data, fit the embedding and solve the problem a config describes.
 
@@ -1347,7 +1348,12 @@ def solve_config(
     transitions : Transitions, optional
         Use these instead of reading ``config.data.path``.
     progress : callable, optional
-        ``progress(phase, done, total)`` with phase ``"fit"`` or ``"solve"``.
+        ``progress(phase, done, total)`` with phase ``"fit"`` or ``"solve"``
+        (no ``"fit"`` calls when ``cme`` is given).
+    cme : ConditionalMeanEmbedding, optional
+        An embedding already fitted to these transitions with this config's
+        kernel and embedding settings (e.g. shared by problem files that differ
+        only in the ambiguity set); used as is instead of fitting a new one.
 
     Returns
     -------
@@ -1371,17 +1377,25 @@ def solve_config(
             config, output=OutputConfig(tuple(lo.tolist()), tuple(hi.tolist()), (pts,) * n)
         )
         points = config.grid()
-    cme = config.build_embedding(tr)
-    if progress is not None:
-        progress("fit", 0, 1)
-    try:
-        cme.fit(tr)
-    except ConfigError:
-        raise
-    except KdrcError as exc:
-        raise type(exc)(f"{config.source or 'config'}: fitting the embedding: {exc}") from None
-    if progress is not None:
-        progress("fit", 1, 1)
+    if cme is not None:
+        if getattr(cme, "transitions_", None) is None:
+            raise InputError("solve_config: the given embedding is not fitted")
+        if cme.transitions_.m != tr.m or not np.array_equal(
+            cme.transitions_.next_states, tr.next_states
+        ):
+            raise InputError("solve_config: the given embedding was fitted to other transitions")
+    else:
+        cme = config.build_embedding(tr)
+        if progress is not None:
+            progress("fit", 0, 1)
+        try:
+            cme.fit(tr)
+        except ConfigError:
+            raise
+        except KdrcError as exc:
+            raise type(exc)(f"{config.source or 'config'}: fitting the embedding: {exc}") from None
+        if progress is not None:
+            progress("fit", 1, 1)
     cb = None if progress is None else (lambda done, total: progress("solve", done, total))
     result = solve(problem, cme, ambiguity, points=points, progress=cb)
     result.metadata["config"] = config_to_dict(resolve_config(config, result))

@@ -282,6 +282,7 @@ def plot_reproduce(
     *,
     xlabel: str = "temperature x [°C]",
     errors: Mapping[str, Sequence[float]] | None = None,
+    references: Mapping[str, tuple[np.ndarray, str]] | None = None,
 ):
     """The figure of the reproduced experiment: one panel per method.
 
@@ -294,7 +295,10 @@ def plot_reproduce(
         Ground truth, drawn as a black line in every panel.
     safe_set : (lower, upper)
     errors : mapping name -> MAE per radius, optional
-        Shown in the legend.
+        Shown in the legend (a reference's first entry is its MAE).
+    references : mapping name -> (values (G,), colour), optional
+        Other methods drawn as one curve in every panel (e.g. the moment set
+        of Yang 2018 in red), with ``name`` as the legend entry.
 
     Returns
     -------
@@ -309,6 +313,11 @@ def plot_reproduce(
             if errors is not None:
                 lab += f"  (MAE {errors[name][i]:.3f})"
             ax.plot(grid, values[i], marker="o", ms=3.5, label=lab)
+        for ref_name, (ref_values, colour) in (references or {}).items():
+            lab = ref_name
+            if errors is not None and ref_name in errors:
+                lab += f"  (MAE {errors[ref_name][0]:.3f})"
+            ax.plot(grid, ref_values, color=colour, lw=1.8, marker="s", ms=3, label=lab)
         if truth is not None:
             ax.plot(*truth, color="k", lw=1.5, ls="--", label="ground truth")
         ax.set_title(name)
