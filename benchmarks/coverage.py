@@ -30,15 +30,31 @@ from kdrc.ambiguity import AMBIGUITY_SETS
 from kdrc.groundtruth import grid_dp
 
 
-def methods(confidence: float, replicates: int, seed: int) -> dict[str, object]:
-    """The ambiguity sets compared; each robust one at the bootstrap radius."""
+def methods(
+    confidence: float, replicates: int, seed: int, support_grid: int = 0, system=None
+) -> dict[str, object]:
+    """The ambiguity sets compared; each MMD one at the bootstrap radius.
+
+    ``support_grid > 0`` puts the mmd-support distributions on that many evenly
+    spaced temperatures in [18, 23] instead of the data's next states.  The
+    moment set is built from the data (CME-weighted moments) and, as
+    ``moment-system``, from the known ``system`` (the paper's comparison: it
+    is told the true noise law, which a data-driven method is not).
+    """
     out: dict[str, object] = {"nominal": kdrc.Nominal()}
     common = dict(radii="auto", confidence=confidence, replicates=replicates, seed=seed)
     out["mmd-ball"] = kdrc.MMDBall(**common)
     if "mmd-support" in AMBIGUITY_SETS:
-        out["mmd-support"] = AMBIGUITY_SETS["mmd-support"](**common)
+        support = None
+        if support_grid > 0:
+            support = np.linspace(18.0, 23.0, support_grid)[:, None]
+        out["mmd-support"] = AMBIGUITY_SETS["mmd-support"](support=support, **common)
     if "moment" in AMBIGUITY_SETS:
         out["moment (b=0.1, c=1.5)"] = AMBIGUITY_SETS["moment"](b=0.1, c=1.5)
+        if system is not None:
+            out["moment-system (b=0.1, c=1.5, true noise law)"] = AMBIGUITY_SETS["moment"](
+                b=0.1, c=1.5, source="system", system=system
+            )
     return out
 
 
@@ -54,9 +70,15 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument(
+        "--support-grid",
+        type=int,
+        default=0,
+        help="mmd-support on this many grid points in [18, 23] (0: the data's next states)",
+    )
+    p.add_argument(
         "--methods",
         default="nominal,mmd-ball,mmd-support,moment",
-        help="comma list of: nominal, mmd-ball, mmd-support, moment",
+        help="comma list of: nominal, mmd-ball, mmd-support, moment, moment-system",
     )
     args = p.parse_args()
 
@@ -71,6 +93,7 @@ def main() -> None:
     with threadpool_limits(args.threads):
         optimum = grid_dp(system, problem, 19.0, 22.0, cells=args.cells).value(xs)
         rows: dict[str, list] = {}
+        seconds: dict[str, float] = {}
         radii = []
         for k in range(args.datasets):
             data = kdrc.sample_transitions(
@@ -79,11 +102,15 @@ def main() -> None:
             cme = kdrc.ConditionalMeanEmbedding(
                 kdrc.StateActionKernel(kdrc.Gaussian(100.0), kdrc.Delta())
             ).fit(data)
-            chosen = methods(args.confidence, args.replicates, args.seed + k)
+            chosen = methods(
+                args.confidence, args.replicates, args.seed + k, args.support_grid, system
+            )
             wanted = args.methods.split(",")
             chosen = {n: a for n, a in chosen.items() if n.split(" ")[0] in wanted}
             for name, amb in chosen.items():
+                tm = time.perf_counter()
                 res = kdrc.solve(problem, cme, amb, points=grid)
+                seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - tm
                 robust = res.values[0, 0][inside]
                 truth = grid_dp(
                     system, problem, 19.0, 22.0, cells=args.cells, policy=res.policy_fn()
@@ -97,6 +124,7 @@ def main() -> None:
         f"TCL, noise N(0, {args.noise_sd}²), horizon {args.horizon}, m = {args.samples}, "
         f"K = {args.datasets} data sets, {int(inside.sum())} grid points in S, "
         f"confidence {args.confidence} ({args.replicates} bootstrap replicates); "
+        + (f"mmd-support on {args.support_grid} grid points; " if args.support_grid else "")
         + (
             f"bootstrap radius ε: median {np.median(radii):.3f} (range {min(radii):.3f}–"
             f"{max(radii):.3f}); "
@@ -106,8 +134,11 @@ def main() -> None:
         + f"{elapsed:.0f} s"
     )
     print()
-    print("| method | coverage | mean robust value | mean gap to optimum | mean policy loss |")
-    print("|---|---|---|---|---|")
+    print(
+        "| method | coverage | mean robust value | mean gap to optimum | mean policy loss "
+        "| solve s / data set |"
+    )
+    print("|---|---|---|---|---|---|")
     for name, pairs in rows.items():
         robust = np.concatenate([r for r, _ in pairs])
         truth = np.concatenate([t for _, t in pairs])
@@ -115,7 +146,7 @@ def main() -> None:
         cover = np.mean(robust <= truth + 1e-9)
         print(
             f"| {name} | {cover:.3f} | {robust.mean():.3f} | {np.mean(opt - robust):.3f} | "
-            f"{np.mean(opt - truth):.4f} |"
+            f"{np.mean(opt - truth):.4f} | {seconds[name] / len(pairs):.1f} |"
         )
 
 
