@@ -445,6 +445,18 @@ class _Line:
         self.scale = max(rng, 1e-9 * float(np.abs(vs).max())) if rng > 0 else 0.0
 
 
+def _neighbours(zs: np.ndarray, mh: np.ndarray):
+    """Indices of the support points just left and right of each ``m̂``, and their
+    distances (``inf`` where there is no point on that side)."""
+    m = zs.size
+    p = np.searchsorted(zs, mh)
+    left = np.clip(p - 1, 0, m - 1)
+    right = np.clip(p, 0, m - 1)
+    dl = np.where(p > 0, mh - zs[left], np.inf)
+    dr = np.where(p < m, zs[right] - mh, np.inf)
+    return left, right, dl, dr
+
+
 def _restoration_1d(zs: np.ndarray, mh: np.ndarray, sig: np.ndarray, b: float, c: float):
     """The smallest ``t >= 0`` with the set non-empty after ``b += t σ``, ``c += t`` (exact).
 
@@ -454,12 +466,7 @@ def _restoration_1d(zs: np.ndarray, mh: np.ndarray, sig: np.ndarray, b: float, c
     once ``b' >= w`` and ``u w + b' (w − u)`` (the chord between the two
     points) below; the set is non-empty iff that is ``<= (c + t) σ²``.
     """
-    m = zs.size
-    p = np.searchsorted(zs, mh)
-    left = np.clip(p - 1, 0, m - 1)
-    right = np.clip(p, 0, m - 1)
-    dl = np.where(p > 0, mh - zs[left], np.inf)
-    dr = np.where(p < m, zs[right] - mh, np.inf)
+    _, _, dl, dr = _neighbours(zs, mh)
     w = np.minimum(dl, dr)
     u = np.maximum(dl, dr)
     s2 = sig * sig
@@ -478,11 +485,7 @@ def _start_basis(zs: np.ndarray, mh: np.ndarray, bq: np.ndarray) -> np.ndarray:
     points around ``m̂ ± b`` (towards the nearest one) with mean exactly there.
     """
     m = zs.size
-    p = np.searchsorted(zs, mh)
-    left = np.clip(p - 1, 0, m - 1)
-    right = np.clip(p, 0, m - 1)
-    dl = np.where(p > 0, mh - zs[left], np.inf)
-    dr = np.where(p < m, zs[right] - mh, np.inf)
+    left, right, dl, dr = _neighbours(zs, mh)
     use_r = dr <= dl
     one = np.minimum(dl, dr) <= bq
     basis = np.empty((mh.size, 4), dtype=np.int64)
