@@ -606,7 +606,7 @@ class SupportSolution:
             anc = self.mix_rows[row]
             if np.any(anc >= 0):  # a mixture of anchor solutions and the projection
                 mw = self.mix_weights[row]
-                P = self.problem._projection()
+                P = self.problem._projection(rows=[row])
                 wi = np.zeros(self.problem.m)
                 np.add.at(wi, P["idx"][row], mw[0] * P["w"][row])
                 ok = anc >= 0
@@ -858,7 +858,7 @@ class SupportProblem:
         return rmin, cand
 
     def _dense_weights(self, pool: np.ndarray, pw: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        P = self._projection()
+        P = self._projection(rows=rows)
         out = np.zeros((len(rows), self.m))
         for i, row in enumerate(rows):
             sel = pool[i] >= 0
@@ -868,23 +868,38 @@ class SupportProblem:
 
     # -- projection onto the distributions on the support ------------------
 
-    def _projection(self, max_rounds: int = 4) -> dict:
-        """Closest distributions on the support to each embedding (cached).
+    def _projection(self, max_rounds: int = 4, rows=None) -> dict:
+        """Closest distributions on the support to the embeddings (cached per row).
 
         Column generation over the support with the batched IPM of
         :func:`_ipm` (projection mode) on the pools and an exact support
         polish.  With ``u_p = Fᵀw_p`` and the unit direction
         ``d = (b − u_p) / ‖b − u_p‖``, ``bᵀd − max_j F_j d`` is a certified lower
         bound on the smallest feasible radius; ``‖b − u_p‖`` is the upper bound.
+
+        ``rows`` (default: all) selects the queries needed; rows computed by an
+        earlier call are reused, so a caller that needs only a few queries
+        (:mod:`kdrc._support_path` anchors) pays only for those.
         """
-        if self._proj is not None:
-            return self._proj
         q, m, r = self.q, self.m, self.r
+        if self._proj is None:
+            self._proj = {
+                "idx": np.zeros((q, 1), dtype=np.intp),
+                "w": np.zeros((q, 1)),
+                "u": np.zeros((q, r)),
+                "hi": np.full(q, np.nan),
+                "lo": np.full(q, np.nan),
+                "have": np.zeros(q, dtype=bool),
+            }
+        want = np.arange(q) if rows is None else np.unique(np.asarray(rows, dtype=np.intp))
+        need = want[~self._proj["have"][want]]
+        if need.size == 0:
+            return self._proj
         sp = min(self.pool_size, m)
         F = self.F
         chunks = []
-        for start in range(0, q, self.chunk):
-            rows = np.arange(start, min(start + self.chunk, q))
+        for start in range(0, need.size, self.chunk):
+            rows = need[start : start + self.chunk]
             n = len(rows)
             b = self.b[rows]
             c = b @ F.T
@@ -943,15 +958,23 @@ class SupportProblem:
             best_pool = np.where(best_pool < 0, best_pool[:, :1], best_pool)
             chunks.append((rows, best_pool, best_w, best_u, best_d, np.minimum(best_lo, best_d)))
         # weights that already form a distribution are their own projection
+        needed = set(need.tolist())
         exact = []
         for i, (nz, wv) in self._simplex_rows.items():
-            exact.append((i, nz, wv))
-        width = max([ch[1].shape[1] for ch in chunks] + [len(e[1]) for e in exact])
-        idx_all = np.zeros((q, width), dtype=np.intp)
-        w_all = np.zeros((q, width))
-        up_all = np.zeros((q, r))
-        hi_all = np.zeros(q)
-        lo_all = np.zeros(q)
+            if i in needed:
+                exact.append((i, nz, wv))
+        Pc = self._proj
+        width = max(
+            [ch[1].shape[1] for ch in chunks] + [len(e[1]) for e in exact] + [Pc["idx"].shape[1]]
+        )
+        if width > Pc["idx"].shape[1]:  # widen, repeating each row's first index (weight 0)
+            old = Pc["idx"].shape[1]
+            Pc["idx"] = np.concatenate(
+                [Pc["idx"], np.repeat(Pc["idx"][:, :1], width - old, axis=1)], axis=1
+            )
+            Pc["w"] = _widen(Pc["w"], width, 0.0)
+        idx_all, w_all, up_all = Pc["idx"], Pc["w"], Pc["u"]
+        hi_all, lo_all = Pc["hi"], Pc["lo"]
         for rows, bp, bw, bu, bd, bl in chunks:
             idx_all[rows] = np.where(
                 np.arange(width) < bp.shape[1], _widen(bp, width, 0), bp[:, :1]
@@ -967,8 +990,8 @@ class SupportProblem:
             w_all[i, : len(nz)] = wv
             up_all[i] = self.b[i]
             hi_all[i] = lo_all[i] = 0.0
-        self._proj = {"idx": idx_all, "w": w_all, "u": up_all, "hi": hi_all, "lo": lo_all}
-        return self._proj
+        Pc["have"][need] = True
+        return Pc
 
     # -- the worst case ----------------------------------------------------
 
@@ -1260,7 +1283,7 @@ class SupportProblem:
     ):
         m, s = self.m, self.pool_size
         F = self.F
-        P = self._projection()
+        P = self._projection(rows=rows)
         n = len(rows)
         ipm_tol = float(np.clip(1e-2 * atol / max(vrange, 1e-300), 1e-12, 1e-8))
         b = self.b[rows]
