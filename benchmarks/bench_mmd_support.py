@@ -1,133 +1,144 @@
-"""Time the exact MMD-ball solver on a TCL-like dynamic-programming workload.
+"""Benchmark of the exact MMD ball on the support (``mmd-support``) in the paper-size DP.
 
-The workload is one safety dynamic programme on the support of ``m`` recorded
-next states (TCL: 1-D states, Gaussian state kernel ``γ = 100``): the CME
-weights of every query ``(x_j⁺, a)`` for ``a ∈ {0, 1}`` come from a product
-kernel ``Gaussian × delta`` with ``(K_Y + λ I)⁻¹ k_Y``, the values start as the
-indicator of the safe set ``[19, 22]``, and each stage solves ``2 m`` worst-case
-problems (the infimum over the MMD ball) and takes ``v ← 1_S · max_a``.  The
-previous stage's solution warm-starts the next.
+Workload: TCL, m = 7000 transitions (seed 0), 18 stages, 2 actions, 35 output
+points, one radius (``--eps``, default 0.05), the library-default embedding,
+the support = the m next states; solved through the library's normal path
+(``Config.build_*`` and ``kdrc.dp.solve``; the embedding fit is timed apart).
+The DP asks for the worst case at every next state and output point inside the
+safe set, for both actions, at every stage.
 
-Usage::
+Baseline, measured in the same run: the per-query exact solver
+(``solver = "exact"``: column generation at every query, the previous default)
+on ``--baseline-queries`` random query states inside the safe set, with the
+values of a few recorded stages; its time per query, extrapolated to the DP's
+number of worst cases, is compared with the path solver's time per worst case.
+Accuracy: on the same queries the exact solver at a tight tolerance (1e-7) gives
+reference bounds; the path solver's values must not exceed them (they are
+certified lower bounds), and their distance is printed.
 
-    python benchmarks/bench_mmd_support.py [--m 7000] [--stages 3] [--eps 0.05]
-        [--threads 2] [--tol 1e-4] [--rank-tol 1e-8] [--anchors 0]
-
-``--anchors N`` certifies all but ``N`` anchor queries per action from the
-anchors (``SupportProblem.solve(anchors=N)``); 0 solves every query by column
-generation.  It prints the one-off costs (factor, CME weights, projections),
-the time per stage and the extrapolated time of the paper's 18-stage horizon.
+Run:  .venv/bin/python benchmarks/bench_mmd_support.py [--samples 7000] [--eps 0.05]
+      [--tol 1e-4] [--threads 2] [--baseline-queries 32] [--baseline-stages 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
-import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
-from kdrc._mmd_support import SupportProblem, pivoted_cholesky
-from kdrc.kernels import Gaussian
-
-ALPHA = float(np.exp(-(5.0 / 60.0) / (2.0 * 2.0)))  # exp(-h / (C R))
-
-
-def tcl_data(m: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``m`` TCL transitions from states uniform on [19, 22], actions in {0, 1}."""
-    rng = np.random.default_rng(seed)
-    x = rng.uniform(19.0, 22.0, m)
-    a = rng.integers(0, 2, m)
-    w = rng.uniform(-0.3608, 0.3608, m)
-    xp = ALPHA * x + (1.0 - ALPHA) * (32.0 - 0.7 * 2.0 * 14.0 * a) + w
-    return x, a, xp
-
-
-def cme_weights(x, a, xq, act: int, lam: float, gamma: float) -> np.ndarray:
-    """``β(x_q, act) = (K_Y + λ I)⁻¹ k_Y(·, (x_q, act))`` for a Gaussian × delta kernel."""
-    m = len(x)
-    idx = np.nonzero(a == act)[0]
-    K = np.exp(-gamma * (x[idx, None] - x[None, idx]) ** 2)
-    cf = sla.cho_factor(K + lam * np.eye(len(idx)))
-    B = np.zeros((len(xq), m))
-    for sl in range(0, len(xq), 2048):
-        k = np.exp(-gamma * (x[idx, None] - xq[None, sl : sl + 2048]) ** 2)
-        B[sl : sl + 2048, idx] = sla.cho_solve(cf, k).T
-    return B
+import kdrc._support_path as path_module
+from kdrc.ambiguity import MMDSupport
+from kdrc.cli import TCL_SAFE, _tcl_methods
+from kdrc.config import parse_config
+from kdrc.dp import solve
+from kdrc.systems import TCL, sample_transitions
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--m", type=int, default=7000)
-    ap.add_argument("--stages", type=int, default=3)
-    ap.add_argument("--eps", type=float, default=0.05)
-    ap.add_argument("--lam", type=float, default=1.0)
-    ap.add_argument("--gamma", type=float, default=100.0)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--tol", type=float, default=1e-4)
-    ap.add_argument("--anchors", type=int, default=0)
-    ap.add_argument("--rank-tol", type=float, default=1e-8)
-    ap.add_argument("--pool", type=int, default=32)
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, default=7000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eps", type=float, default=0.05)
+    p.add_argument("--tol", type=float, default=1e-4)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--horizon", type=int, default=None, help="override the 18 stages")
+    p.add_argument("--baseline-queries", type=int, default=32)
+    p.add_argument("--baseline-stages", type=int, default=3)
+    args = p.parse_args()
 
-    with threadpool_limits(args.threads):
-        x, a, xp = tcl_data(args.m, args.seed)
-        safe = ((xp >= 19.0) & (xp <= 22.0)).astype(float)
+    calls: list[dict] = []
+    original = path_module.SupportPath.solve
+
+    def observed(self, v, eps, **kw):
         t0 = time.perf_counter()
-        F, _ = pivoted_cholesky(Gaussian(args.gamma), xp, tol=args.rank_tol)
-        t_f = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        betas = [cme_weights(x, a, xp, act, args.lam, args.gamma) for act in (0, 1)]
-        t_b = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        probs = [SupportProblem(B, factor=F, pool_size=args.pool) for B in betas]
-        for p in probs:
-            p._projection()
-        t_p = time.perf_counter() - t0
-        print(
-            f"m={args.m}  rank={F.shape[1]}  threads={args.threads}  eps={args.eps}  "
-            f"tol={args.tol}  anchors={args.anchors or 'none'}"
+        sol = original(self, v, eps, **kw)
+        calls.append(
+            dict(seconds=time.perf_counter() - t0, v=np.array(v), n=sol.values.size, sol=sol)
         )
-        print(f"factor {t_f:.2f}s  CME weights {t_b:.2f}s  embeddings+projections {t_p:.2f}s")
-        sums = betas[0].sum(axis=1)
-        print(
-            f"CME weight sums: min {sums.min():.3g} median {np.median(sums):.3g} "
-            f"max {sums.max():.3g}"
+        return sol
+
+    with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
+        tr = sample_transitions(
+            TCL(),
+            args.samples,
+            lower=[TCL_SAFE[0]],
+            upper=[TCL_SAFE[1]],
+            seed=args.seed,
+            state_names=("temp",),
+            action_names=("on",),
         )
-        v = safe.copy()
-        warm = [None, None]
-        times = []
-        for stage in range(args.stages):
+        _, doc = _tcl_methods("tcl.csv")["defaults"]
+        amb_doc = {"type": "mmd-support", "radii": [args.eps], "tol": args.tol}
+        doc = {**doc, "ambiguity": amb_doc}
+        if args.horizon is not None:
+            doc = {**doc, "problem": {**doc["problem"], "horizon": args.horizon}}
+        cfg = parse_config(doc, base_dir=Path(tmp), source="bench.toml")
+        problem, amb, points = cfg.build_problem(), cfg.build_ambiguity(), cfg.grid()
+        cme = cfg.build_embedding(tr)
+        t0 = time.perf_counter()
+        cme.fit(tr)
+        fit_s = time.perf_counter() - t0
+        path_module.SupportPath.solve = observed
+        try:
             t0 = time.perf_counter()
-            vals = []
-            for k, p in enumerate(probs):
-                sol = p.solve(
-                    v,
-                    args.eps,
-                    sense="inf",
-                    tol=args.tol,
-                    warm=warm[k],
-                    anchors=args.anchors or None,
-                )
-                warm[k] = sol
-                vals.append(sol.values)
-                gap = sol.gap.max()
-                rest = sol.restored.mean()
-            v = safe * np.maximum(vals[0], vals[1])
-            dt = time.perf_counter() - t0
-            times.append(dt)
-            print(
-                f"stage {stage + 1}: {dt:.2f}s  max gap {gap:.2e}  restored {rest:.1%}  "
-                f"v(in S) median {np.median(v[safe > 0]):.4f}"
-            )
-        per = float(np.mean(times[1:])) if len(times) > 1 else times[0]
-        total = times[0] + 17 * per + t_p
-        print(
-            f"mean stage time {per:.2f}s -> 18 stages ~ {total:.1f}s "
-            "(incl. projections, excl. factor and CME weights)"
+            res = solve(problem, cme, amb, points=points)
+            dp_s = time.perf_counter() - t0
+        finally:
+            path_module.SupportPath.solve = original
+        n_q = sum(c["n"] for c in calls)
+        wc_s = sum(c["seconds"] for c in calls)
+        exact_solves = sum(c["sol"].exact_solves for c in calls)
+        max_gap = max(float(c["sol"].gap.max()) for c in calls)
+
+        # baseline and reference: the per-query solver on random query states in S
+        rng = np.random.default_rng(1)
+        xs = rng.uniform(TCL_SAFE[0], TCL_SAFE[1], args.baseline_queries)[:, None]
+        gram = cme.query_gram(xs)
+        acts = problem.action_array
+        stages = np.unique(
+            np.linspace(0, len(calls) // len(acts) - 1, args.baseline_stages).round().astype(int)
         )
+        base_s, base_n, worst_excess, worst_below = 0.0, 0, -np.inf, 0.0
+        for k in stages:
+            v = calls[k * len(acts)]["v"]
+            old = MMDSupport(radii=(args.eps,), tol=args.tol, solver="exact").bind(cme)
+            t0 = time.perf_counter()
+            old.worst_case(v[:, None], gram, acts, "inf")
+            base_s += time.perf_counter() - t0
+            base_n += xs.shape[0] * len(acts)
+            ref = MMDSupport(radii=(args.eps,), tol=1e-7, solver="exact").bind(cme)
+            ref_w = ref.worst_case(v[:, None], gram, acts, "inf")[:, :, 0]
+            new = MMDSupport(radii=(args.eps,), tol=args.tol).bind(cme)
+            new_w = new.worst_case(v[:, None], cme.query_gram(xs), acts, "inf")[:, :, 0]
+            worst_excess = max(worst_excess, float(np.max(new_w - ref_w)))
+            worst_below = max(worst_below, float(np.max(ref_w - new_w)))
+        base_per_q = base_s / base_n
+
+    print(
+        f"TCL mmd-support eps = {args.eps:g}, tol = {args.tol:g}, m = {args.samples}, "
+        f"{problem.horizon} stages, {len(points)} output points, BLAS threads = {args.threads}"
+    )
+    print(f"fit (apart)            {fit_s:8.2f} s")
+    print(f"DP (kdrc.dp.solve)     {dp_s:8.2f} s  (worst cases {wc_s:.2f} s in {len(calls)} calls)")
+    print(
+        f"worst cases            {n_q:8d}  ({wc_s / n_q * 1e3:.3f} ms each; "
+        f"{exact_solves} solved exactly as anchors, {exact_solves / n_q:.1%})"
+    )
+    print(f"max certified gap      {max_gap:8.1e} (relative to the range of v)")
+    print(f"per-query solver       {base_n:8d} queries, {base_per_q * 1e3:.2f} ms each (same run)")
+    print(f"speed ratio per query  {base_per_q / (wc_s / n_q):8.1f} x")
+    print(f"per-query solver, DP   {base_per_q * n_q:8.0f} s (extrapolated)")
+    print(
+        f"vs reference (tol 1e-7) on {base_n} queries: path value above the reference "
+        f"by at most {worst_excess:.1e} (<= 0 up to the reference's own gap), "
+        f"below by at most {worst_below:.1e}"
+    )
+    print(f"value at x = 20.5      {float(np.interp(20.5, points[:, 0], res.values[0, 0])):.4f}")
+    print(f"diagnostics            {res.metadata.get('ambiguity_diagnostics')}")
 
 
 if __name__ == "__main__":

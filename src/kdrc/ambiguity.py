@@ -22,6 +22,7 @@ import numpy as np
 
 from ._mmd_support import support_worst_case
 from ._moment import MomentWarmStart, moment_worst_case
+from ._support_path import SupportPath
 from ._validation import nonnegative, positive
 from .calibration import bootstrap_radius, check_confidence
 from .embedding import ConditionalMeanEmbedding
@@ -214,11 +215,23 @@ class MMDSupport:
         For ``radii = "auto"`` (bootstrap, :mod:`kdrc.calibration`).
     tol : float
         Target certified gap per worst case, relative to the range of the values.
+        The DP keeps the conservative (dual) side, so over ``N`` stages a safety
+        value is at most about ``N · tol`` below the support-restricted optimum.
     rank_tol : float
         Pivoted-Cholesky tolerance of the support Gram (max residual diagonal,
         relative).
     block : int
-        Queries solved together.
+        Queries solved together (``solver = "exact"``).
+    solver : {"path", "exact"}
+        ``"path"`` (default): all queries of a stage at once, a few anchors
+        solved exactly and the others certified from their neighbours along
+        the path of query states (:mod:`kdrc._support_path`); ``"exact"``: column
+        generation at every query (:mod:`kdrc._mmd_support`).  Both report
+        certified bounds; the path solver does far less work.  In a safety or
+        reach-avoid DP only the queries whose values the DP uses (inside the
+        safe set, outside the target) are solved; the others, whose values are
+        then discarded, get the nominal expectation (which only ranks the
+        actions reported there).
     """
 
     radii: tuple[float, ...] | str = (0.0, 0.01, 0.05)
@@ -226,9 +239,10 @@ class MMDSupport:
     confidence: float = 0.95
     replicates: int = 100
     seed: int = 0
-    tol: float = 1e-6
+    tol: float = 1e-4
     rank_tol: float = 1e-8
     block: int = 1024
+    solver: str = "path"
     name: str = field(default="mmd-support", init=False)
 
     def __post_init__(self) -> None:
@@ -242,6 +256,8 @@ class MMDSupport:
                 raise InputError("mmd-support: support must be a finite (k, d) array of points")
             object.__setattr__(self, "support", tuple(map(tuple, Z.tolist())))
         positive(self.tol, "mmd-support tol")
+        if self.solver not in ("path", "exact"):
+            raise InputError(f"mmd-support: solver must be 'path' or 'exact', got {self.solver!r}")
 
     def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundMMDSupport:
         d = cme.transitions_.state_dim
@@ -276,7 +292,12 @@ class _BoundMMDSupport:
     diagnostics: dict = field(default_factory=lambda: {"max_gap": 0.0, "restored": 0, "solved": 0})
     _warm: dict = field(default_factory=dict)
 
-    def worst_case(self, values, gram, actions, sense: Sense, extra_values=None) -> np.ndarray:
+    #: bellman_step passes ``needed`` (the rows whose values the DP keeps)
+    skips_rows = True
+
+    def worst_case(
+        self, values, gram, actions, sense: Sense, extra_values=None, needed=None
+    ) -> np.ndarray:
         V = _check(values, gram, len(self.radii))
         if self.extra_points is not None:
             if extra_values is None:
@@ -286,40 +307,90 @@ class _BoundMMDSupport:
             Vs = V
         acts = np.asarray(actions, dtype=float)
         n = gram.shape[0]
+        rows = np.arange(n) if needed is None else np.nonzero(np.asarray(needed, dtype=bool))[0]
         out = np.empty((n, acts.shape[0], len(self.radii)))
-        for start in range(0, n, self.spec.block):
-            sl = slice(start, min(start + self.spec.block, n))
-            sub = _row_block(gram, sl)
-            B = self.cme.weights(None, acts, gram=sub)  # (nb, M, m)
-            for j in range(acts.shape[0]):
-                beta, extra_eps = B[:, j, :], 0.0
-                if self.F_centre is not None:
-                    # represent the centre on the support by least squares; the ball
-                    # around it is enlarged by the residual, so it contains the exact one
-                    b = beta @ self.F_centre
-                    coef, *_ = np.linalg.lstsq(self.F.T, b.T, rcond=None)
-                    beta = coef.T
-                    extra_eps = np.linalg.norm(beta @ self.F - b, axis=1)
-                for r, eps in enumerate(self.radii):
-                    key = (id(gram), start, j, r)
-                    warm = self._warm.get(key)
+        if rows.size < n:  # values the DP discards: the nominal expectation ranks the actions
+            lo, hi = Vs.min(axis=0), Vs.max(axis=0)
+            nom = self.cme.expect(V, gram=gram, actions=acts)
+            out[:] = np.clip(nom, lo[None, None, :], hi[None, None, :])
+        if rows.size == 0:
+            return out
+        if self.spec.solver == "path":
+            self._path_worst_case(Vs, gram, acts, sense, rows, out)
+        else:
+            self._exact_worst_case(Vs, gram, acts, sense, rows, out)
+        return out
+
+    def _weights(self, gram, acts, rows: np.ndarray, j: int):
+        """CME weights of action ``j`` at ``rows`` (re-expressed on a grid support) and the
+        radius enlargement of that re-expression."""
+        parts = []
+        for start in range(0, gram.shape[0], self.spec.block):
+            sl = slice(start, min(start + self.spec.block, gram.shape[0]))
+            sel = rows[(rows >= sl.start) & (rows < sl.stop)]
+            if sel.size:
+                B = self.cme.weights(None, acts[j : j + 1], gram=_row_block(gram, sl))[:, 0, :]
+                parts.append(B[sel - sl.start])
+        beta = np.vstack(parts)
+        extra_eps = np.zeros(beta.shape[0])
+        if self.F_centre is not None:
+            # represent the centre on the support by least squares; the ball
+            # around it is enlarged by the residual, so it contains the exact one
+            b = beta @ self.F_centre
+            coef, *_ = np.linalg.lstsq(self.F.T, b.T, rcond=None)
+            beta = coef.T
+            extra_eps = np.linalg.norm(beta @ self.F - b, axis=1)
+        return beta, extra_eps
+
+    def _record(self, sol) -> None:
+        d = self.diagnostics
+        d["max_gap"] = max(d["max_gap"], float(np.max(sol.gap, initial=0.0)))
+        d["restored"] += int(np.sum(sol.restored))
+        d["solved"] += int(sol.values.shape[0])
+        if hasattr(sol, "exact_solves"):
+            d["exact_solves"] = d.get("exact_solves", 0) + int(sol.exact_solves)
+
+    def _path_worst_case(self, Vs, gram, acts, sense, rows, out) -> None:
+        states = getattr(gram, "states", None)
+        for j in range(acts.shape[0]):
+            key = ("path", id(gram), j)
+            entry = self._warm.get(key)
+            if entry is None or entry[0] is not gram or not np.array_equal(entry[1], rows):
+                beta, extra_eps = self._weights(gram, acts, rows, j)
+                st = None if states is None or len(states) != gram.shape[0] else states[rows]
+                path = SupportPath(beta, factor=self.F, states=st)
+                entry = (gram, rows, path, extra_eps)
+                self._warm[key] = entry
+            _, _, path, extra_eps = entry
+            for r, eps in enumerate(self.radii):
+                sol = path.solve(Vs[:, r], eps + extra_eps, sense=sense, tol=self.spec.tol)
+                out[rows, j, r] = sol.values
+                self._record(sol)
+
+    def _exact_worst_case(self, Vs, gram, acts, sense, rows, out) -> None:
+        for j in range(acts.shape[0]):
+            key = ("exact", id(gram), j)
+            entry = self._warm.get(key)
+            if entry is None or entry[0] is not gram or not np.array_equal(entry[1], rows):
+                beta, extra_eps = self._weights(gram, acts, rows, j)
+                entry = (gram, rows, beta, extra_eps, {})
+                self._warm[key] = entry
+            _, _, beta, extra_eps, warm = entry
+            for r, eps in enumerate(self.radii):
+                for start in range(0, rows.size, self.spec.block):
+                    sl = slice(start, min(start + self.spec.block, rows.size))
                     sol = support_worst_case(
                         Vs[:, r],
-                        beta,
-                        eps + extra_eps,
+                        beta[sl],
+                        eps + extra_eps[sl],
                         factor=self.F,
                         sense=sense,
                         tol=self.spec.tol,
-                        warm=warm[1] if warm is not None and warm[0] is gram else None,
+                        warm=warm.get((start, r)),
                     )
-                    self._warm[key] = (gram, sol)
-                    out[sl, j, r] = sol.values
-                    self.diagnostics["max_gap"] = max(
-                        self.diagnostics["max_gap"], float(np.max(sol.gap, initial=0.0))
-                    )
-                    self.diagnostics["restored"] += int(np.sum(sol.restored))
-                    self.diagnostics["solved"] += int(sol.values.shape[0])
-        return out
+                    warm[(start, r)] = sol
+                    out[rows[sl], j, r] = sol.values
+                    self._record(sol)
 
 
 def _row_block(gram, sl: slice):

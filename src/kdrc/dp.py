@@ -107,6 +107,12 @@ def bellman_step(
     """
     kw = {} if extra_values is None else {"extra_values": extra_values}
     cost = isinstance(problem, CostProblem)
+    if getattr(bound, "skips_rows", False) and not cost:
+        # the values the DP keeps: inside the safe set (and, for reach-avoid, not in the target)
+        keep = terms.inside
+        if isinstance(problem, ReachAvoidProblem):
+            keep = keep & ~terms.target
+        kw["needed"] = keep
     if cost:
         W = terms.stage_cost[:, :, None] + bound.worst_case(v_next, gram, actions, "sup", **kw)
     else:
