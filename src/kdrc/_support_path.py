@@ -407,7 +407,10 @@ class SupportPath:
             seed = np.full((P.q, 2 * w), -1, dtype=np.intp)
             seed[fresh] = np.concatenate([self._pool[L], self._pool[R]], axis=1)
             seed = np.where(seed < 0, int(np.argmin(vs)), seed)
-        p, d, pool, pw, gg = P._solve_inf(vs, rho, tol, warm, 12, 16, rows_all=rows, seed_pool=seed)
+        with threadpool_limits(1):  # batches of small dense systems: one thread is faster here
+            p, d, pool, pw, gg = P._solve_inf(
+                vs, rho, tol, warm, 12, 16, rows_all=rows, seed_pool=seed
+            )
         primal[rows] = p[rows]
         dual[rows] = np.minimum(d[rows], p[rows])
         g[rows] = gg[rows]
