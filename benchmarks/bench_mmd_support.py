@@ -44,6 +44,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eps", type=float, default=0.05)
     p.add_argument("--tol", type=float, default=1e-4)
+    p.add_argument("--rank-tol", type=float, default=None, help="MMDSupport.rank_tol")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--horizon", type=int, default=None, help="override the 18 stages")
     p.add_argument("--baseline-queries", type=int, default=32)
@@ -73,6 +74,8 @@ def main() -> None:
         )
         _, doc = _tcl_methods("tcl.csv")["defaults"]
         amb_doc = {"type": "mmd-support", "radii": [args.eps], "tol": args.tol}
+        if args.rank_tol is not None:
+            amb_doc["rank_tol"] = args.rank_tol
         doc = {**doc, "ambiguity": amb_doc}
         if args.horizon is not None:
             doc = {**doc, "problem": {**doc["problem"], "horizon": args.horizon}}
@@ -105,14 +108,15 @@ def main() -> None:
         base_s, base_n, worst_excess, worst_below = 0.0, 0, -np.inf, 0.0
         for k in stages:
             v = calls[k * len(acts)]["v"]
-            old = MMDSupport(radii=(args.eps,), tol=args.tol, solver="exact").bind(cme)
+            kw = {} if args.rank_tol is None else {"rank_tol": args.rank_tol}
+            old = MMDSupport(radii=(args.eps,), tol=args.tol, solver="exact", **kw).bind(cme)
             t0 = time.perf_counter()
             old.worst_case(v[:, None], gram, acts, "inf")
             base_s += time.perf_counter() - t0
             base_n += xs.shape[0] * len(acts)
             ref = MMDSupport(radii=(args.eps,), tol=1e-7, solver="exact").bind(cme)
             ref_w = ref.worst_case(v[:, None], gram, acts, "inf")[:, :, 0]
-            new = MMDSupport(radii=(args.eps,), tol=args.tol).bind(cme)
+            new = MMDSupport(radii=(args.eps,), tol=args.tol, **kw).bind(cme)
             new_w = new.worst_case(v[:, None], cme.query_gram(xs), acts, "inf")[:, :, 0]
             worst_excess = max(worst_excess, float(np.max(new_w - ref_w)))
             worst_below = max(worst_below, float(np.max(ref_w - new_w)))

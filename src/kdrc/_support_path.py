@@ -44,7 +44,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
 from ._mmd_support import RADIUS_FLOOR, SupportProblem, _widen
@@ -357,7 +356,7 @@ class SupportPath:
             rows = np.nonzero(~self.anchor)[0]
             if rows.size == 0:
                 break
-            self._certify(rows, vs, rho, primal, dual, g, U)
+            self._certify(rows, vs, rho, primal, dual, g, U, atol)
             gap = primal - dual
             bad = rows[gap[rows] > atol]
             if bad.size == 0:
@@ -444,7 +443,7 @@ class SupportPath:
         finally:
             self.anchor[rows] = saved
 
-    def _certify(self, rows, vs, rho, primal, dual, g, U) -> None:
+    def _certify(self, rows, vs, rho, primal, dual, g, U, atol: float) -> None:
         """Bounds at non-anchor ``rows`` from the neighbouring anchors (kept if better)."""
         P = self.problem
         F, c = P.F, P.b[rows]
@@ -487,19 +486,32 @@ class SupportPath:
         triv = np.einsum("qr,qr->q", e_star, e_star) <= target**2
         prim = np.where(triv, float(vs.min()), prim)
         prim = np.where(inside[:, 0], np.minimum(prim, vp), prim)
-        prim = np.minimum(prim, self._corrected(rows, pairs, inv, vs, target, ep, vp, U))
-        primal[rows] = np.minimum(primal[rows], prim)
+        prim = np.minimum(primal[rows], prim)
+        # the corrected points only where the cheap ones leave the gap above tol
+        open_ = np.nonzero(prim - dual[rows] > atol)[0]
+        if open_.size:
+            sub = rows[open_]
+            p2, i2 = np.unique(pairs[inv[open_]], axis=0, return_inverse=True)
+            fix = self._corrected(
+                sub, p2, i2.reshape(-1), vs, target[open_], ep[open_], vp[open_], U
+            )
+            prim[open_] = np.minimum(prim[open_], fix)
+        primal[rows] = prim
 
     def _corrected(self, rows, pairs, inv, vs, target, ep, vp, U) -> np.ndarray:
         """Feasible points from the anchors' atoms, corrected onto the query's ball.
 
         For a query between anchors ``A`` and ``B`` with ``c_q`` nearest to
-        ``(1 − t) c_A + t c_B``: ``w_t = (1 − t) w_A + t w_B`` plus the smallest
-        change ``Δw`` (scaled by the anchors' weights, on their atoms, summing
-        to 0) that moves its embedding's residual to ``ρ`` times the
-        interpolated direction of the anchors' residuals; stepped back to keep
-        ``w >= 0`` and, if that leaves it outside the ball, mixed with the
-        projection.  One Cholesky factor per interval serves all its queries.
+        ``(1 − t) c_A + t c_B``: ``w_t = (1 − t) w_A + t w_B`` plus a change
+        ``Δw = w_t ⊙ Mᵀy`` on their atoms (affine scaling, so small atoms move
+        little; ``M = [F_Sᵀ; 1ᵀ]`` keeps the total mass) that moves the
+        embedding's residual either onto ``ρ`` times the anchors' interpolated
+        residual direction or radially onto the ball.  ``M diag(w_t) Mᵀ`` is
+        ``(1 − t) K_A + t K_B`` from two per-interval products, solved with two
+        dampings (a correction the atoms could only make with huge weights is
+        not wanted); each step is cut back to keep ``w >= 0`` and, if that
+        leaves it outside the ball, mixed with the projection.  The best
+        feasible value is returned (``inf`` where none is found).
         """
         out = np.full(len(rows), np.inf)
         with threadpool_limits(1):  # small dense solves: waking BLAS threads costs more
@@ -535,28 +547,43 @@ class SupportPath:
             dn = np.sqrt(np.einsum("qr,qr->q", dirs, dirs))
             dirs = np.where(dn[:, None] > 0, dirs / np.where(dn > 0, dn, 1.0)[:, None], 0.0)
             tgt = target[mem]
-            delta = tgt[:, None] * dirs - et
-            dbar = 0.5 * (wa + wb)
+            # candidate residual changes: onto ρ times the anchors' interpolated direction,
+            # and the radial shrink of the residual onto the ball
+            en = np.sqrt(np.einsum("qr,qr->q", et, et))
+            shrink = np.minimum(tgt / np.where(en > 0, en, 1.0), 1.0) - 1.0
+            deltas = (tgt[:, None] * dirs - et, shrink[:, None] * et)
+            # affine scaling by w_t: K(t) = M diag(w_t) Mᵀ = (1 − t) K_A + t K_B, damped
+            # (a correction the atoms can only make with huge weights is not wanted)
             M = np.vstack([FS.T, np.ones((1, S.size))])  # (r + 1, s)
-            MD = M * dbar[None, :]
-            MD[np.abs(MD) < _TINY] = 0.0
-            Kmat = MD @ M.T
-            Kmat[np.diag_indices_from(Kmat)] += 1e-12 * max(float(np.trace(Kmat)) / (r + 1), 1e-300)
-            try:
-                Lc = np.linalg.cholesky(Kmat)
-            except np.linalg.LinAlgError:
-                continue
-            rhs = np.vstack([delta.T, np.zeros((1, mem.size))])
+            KA = (M * wa[None, :]) @ M.T
+            KB = (M * wb[None, :]) @ M.T
+            Kt = (1.0 - t)[:, None, None] * KA[None] + t[:, None, None] * KB[None]
+            Kt[np.abs(Kt) < _TINY] = 0.0  # subnormal products would slow the solve 50-fold
+            scale = max(float(np.trace(KA) + np.trace(KB)) / (2 * (r + 1)), 1e-300)
+            diag = np.arange(r + 1)
+            best = np.full(mem.size, np.inf)
+            rhs = np.stack(
+                [np.concatenate([d, np.zeros((mem.size, 1))], axis=1) for d in deltas], axis=2
+            )  # (n, r + 1, 2)
             rhs[np.abs(rhs) < _TINY] = 0.0
-            Lc[np.abs(Lc) < _TINY] = 0.0  # subnormal products would slow the solve 50-fold
-            y = sla.cho_solve((Lc, True), rhs, check_finite=False)
-            dw = (MD.T @ y).T  # (n, s)
-            ratio = np.where(dw < 0, wt / np.where(dw < 0, -dw, 1.0), np.inf)
-            alpha = np.minimum(1.0, ratio.min(axis=1))
-            w2 = wt + alpha[:, None] * dw
-            e2 = w2 @ FS - cq
-            val = np.maximum(w2, 0.0) @ vs[S]
-            out[mem] = _mix_value(e2, val, ep[mem], vp[mem], tgt)
+            for damp in (1e-8, 1e-4):
+                Kd = Kt.copy()
+                Kd[:, diag, diag] += damp * scale
+                try:
+                    Y = np.linalg.solve(Kd, rhs)
+                except np.linalg.LinAlgError:
+                    continue
+                for c in range(rhs.shape[2]):
+                    dw = wt * (Y[:, :, c] @ M)  # (n, s)
+                    ratio = np.where(dw < 0, wt / np.where(dw < 0, -dw, 1.0), np.inf)
+                    alpha = np.minimum(1.0, ratio.min(axis=1))
+                    w2 = wt + alpha[:, None] * dw
+                    e2 = w2 @ FS - cq
+                    val = np.maximum(w2, 0.0) @ vs[S]
+                    best = np.minimum(best, _mix_value(e2, val, ep[mem], vp[mem], tgt))
+            val0 = wt @ vs[S]
+            best = np.minimum(best, _mix_value(et, val0, ep[mem], vp[mem], tgt))
+            out[mem] = best
 
     def _prep_rows(self, rows):
         pl, pr, _ = self._prep_all()
