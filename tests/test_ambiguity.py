@@ -106,3 +106,32 @@ def test_saved_results_with_the_new_sets_load_equal(cme, tmp_path):
         back = kdrc.load_result(out)
         assert back == res
         np.testing.assert_allclose(back.value(GRID, 0), res.value(GRID, 0), atol=1e-9)
+
+
+def test_path_and_exact_support_solvers_agree_in_the_dp(cme, support_result):
+    """Both are certified lower bounds within tol of the same optimum at every step, so over
+    2 stages they agree to a few tol; the exact one solves every needed row."""
+    exact = solve(PROBLEM, cme, MMDSupport(RADII, tol=1e-5, solver="exact"), points=GRID)
+    np.testing.assert_allclose(support_result.values, exact.values, atol=5e-5)
+    assert support_result.metadata["ambiguity_diagnostics"]["exact_solves"] > 0
+
+
+def test_support_reports_both_bounds_of_each_step_when_asked(cme, tmp_path):
+    res = solve(PROBLEM, cme, MMDSupport(RADII, tol=1e-4, report_bounds=True), points=GRID)
+    bb = res.metadata["bellman_bounds"]
+    upper = np.asarray(bb["values"])
+    assert bb["side"] == "upper" and upper.shape == res.values.shape
+    gap = upper - res.values
+    assert np.all(gap >= -1e-12)  # the primal side of each step is above its value
+    assert np.all(gap <= 1e-4 + 1e-9)  # ... by at most tol (range of the values <= 1)
+    assert np.all(gap[:, -1] == 0)  # terminal stage: no worst case
+    res.save(tmp_path / "r")
+    back = kdrc.load_result(tmp_path / "r")
+    np.testing.assert_allclose(np.asarray(back.metadata["bellman_bounds"]["values"]), upper)
+    plain = solve(PROBLEM, cme, MMDSupport(RADII, tol=1e-4), points=GRID)
+    assert "bellman_bounds" not in plain.metadata
+
+
+def test_support_solver_name_is_checked():
+    with pytest.raises(InputError, match="solver must be 'path' or 'exact'"):
+        MMDSupport(RADII, solver="fast")

@@ -232,6 +232,11 @@ class MMDSupport:
         safe set, outside the target) are solved; the others, whose values are
         then discarded, get the nominal expectation (which only ranks the
         actions reported there).
+    report_bounds : bool
+        Also keep the other (primal) bound of every worst case: the DP then
+        records, at each output point and stage, the other side of that
+        stage's Bellman backup (``DPResult.metadata["bellman_bounds"]``), so
+        the certified gap of each step can be read off.
     """
 
     radii: tuple[float, ...] | str = (0.0, 0.01, 0.05)
@@ -243,6 +248,7 @@ class MMDSupport:
     rank_tol: float = 1e-8
     block: int = 1024
     solver: str = "path"
+    report_bounds: bool = False
     name: str = field(default="mmd-support", init=False)
 
     def __post_init__(self) -> None:
@@ -294,6 +300,8 @@ class _BoundMMDSupport:
 
     #: bellman_step passes ``needed`` (the rows whose values the DP keeps)
     skips_rows = True
+    #: with ``report_bounds``: the primal bounds of the last call, (n, M, R)
+    last_other = None
 
     def worst_case(
         self, values, gram, actions, sense: Sense, extra_values=None, needed=None
@@ -313,12 +321,14 @@ class _BoundMMDSupport:
             lo, hi = Vs.min(axis=0), Vs.max(axis=0)
             nom = self.cme.expect(V, gram=gram, actions=acts)
             out[:] = np.clip(nom, lo[None, None, :], hi[None, None, :])
-        if rows.size == 0:
-            return out
-        if self.spec.solver == "path":
-            self._path_worst_case(Vs, gram, acts, sense, rows, out)
-        else:
-            self._exact_worst_case(Vs, gram, acts, sense, rows, out)
+        other = out.copy() if self.spec.report_bounds else None
+        if rows.size:
+            if self.spec.solver == "path":
+                self._path_worst_case(Vs, gram, acts, sense, rows, out, other)
+            else:
+                self._exact_worst_case(Vs, gram, acts, sense, rows, out, other)
+        if other is not None:
+            object.__setattr__(self, "last_other", other)
         return out
 
     def _weights(self, gram, acts, rows: np.ndarray, j: int):
@@ -350,7 +360,7 @@ class _BoundMMDSupport:
         if hasattr(sol, "exact_solves"):
             d["exact_solves"] = d.get("exact_solves", 0) + int(sol.exact_solves)
 
-    def _path_worst_case(self, Vs, gram, acts, sense, rows, out) -> None:
+    def _path_worst_case(self, Vs, gram, acts, sense, rows, out, other) -> None:
         states = getattr(gram, "states", None)
         for j in range(acts.shape[0]):
             key = ("path", id(gram), j)
@@ -365,9 +375,11 @@ class _BoundMMDSupport:
             for r, eps in enumerate(self.radii):
                 sol = path.solve(Vs[:, r], eps + extra_eps, sense=sense, tol=self.spec.tol)
                 out[rows, j, r] = sol.values
+                if other is not None:
+                    other[rows, j, r] = sol.primal
                 self._record(sol)
 
-    def _exact_worst_case(self, Vs, gram, acts, sense, rows, out) -> None:
+    def _exact_worst_case(self, Vs, gram, acts, sense, rows, out, other) -> None:
         for j in range(acts.shape[0]):
             key = ("exact", id(gram), j)
             entry = self._warm.get(key)
@@ -390,6 +402,8 @@ class _BoundMMDSupport:
                     )
                     warm[(start, r)] = sol
                     out[rows[sl], j, r] = sol.values
+                    if other is not None:
+                        other[rows[sl], j, r] = sol.primal
                     self._record(sol)
 
 

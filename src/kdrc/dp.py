@@ -133,6 +133,21 @@ def bellman_step(
     return (vals, idx, W) if return_q else (vals, idx)
 
 
+def _other_side(problem: Problem, W_other: np.ndarray, terms: StageTerms) -> np.ndarray:
+    """The non-conservative side of a Bellman step from the primal bounds (n, M, R).
+
+    Safety / reach-avoid: an upper bound ``max_a`` of the primal values (clipped,
+    and masked like the values); cost: a lower bound ``min_a (cost + primal)``.
+    """
+    if isinstance(problem, CostProblem):
+        return (terms.stage_cost[:, :, None] + W_other).min(axis=1)
+    best = np.clip(W_other.max(axis=1), 0.0, 1.0)
+    if isinstance(problem, ReachAvoidProblem):
+        go_on = (terms.inside & ~terms.target)[:, None]
+        return np.where(terms.target[:, None], 1.0, np.where(go_on, best, 0.0))
+    return np.where(terms.inside[:, None], best, 0.0)
+
+
 def _choose(W: np.ndarray, tiebreak: np.ndarray | None, maximize: bool) -> np.ndarray:
     """Optimal action per query and radius, ties broken by ``tiebreak`` (n, M)."""
     sign = 1.0 if maximize else -1.0
@@ -379,6 +394,11 @@ def solve(
     V = np.empty((N + 1, n, R))
     pol = np.empty((N, G, R), dtype=np.int64)  # kept at the output points only
     V[N] = terminal_values(problem, Q, terms_all)[:, None]
+    # sets that keep both bounds (mmd-support with report_bounds): the other side of each step
+    other_side = None
+    if getattr(getattr(bound, "spec", None), "report_bounds", False):
+        other_side = np.empty((N + 1, G, R))
+        other_side[N] = V[N, m : m + G]
     # Robust decisions that tie (e.g. every bound 0) are broken by the nominal Q-value.
     track = not isinstance(ambiguity, Nominal)
     Vn = np.empty((N + 1, n)) if track else None
@@ -398,6 +418,9 @@ def solve(
             )
             lo, hi = min(max(sl.start, m), m + G), min(max(sl.stop, m), m + G)
             pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
+            if other_side is not None and hi > lo:
+                o = _other_side(problem, bound.last_other, terms)
+                other_side[k, lo - m : hi - m] = o[lo - sl.start : hi - sl.start]
         if progress is not None:
             progress(N - k, N)
     return DPResult(
@@ -416,6 +439,19 @@ def solve(
             **(
                 {"ambiguity_diagnostics": dict(bound.diagnostics)}
                 if getattr(bound, "diagnostics", None) is not None
+                else {}
+            ),
+            **(
+                {
+                    "bellman_bounds": {
+                        "side": "lower" if isinstance(problem, CostProblem) else "upper",
+                        "values": np.round(other_side.transpose(2, 0, 1), 12).tolist(),
+                        "note": "other side of each stage's Bellman backup of the stored "
+                        "next-stage values at the output points, (R, N+1, G); minus "
+                        "result.values it is that step's certified gap",
+                    }
+                }
+                if other_side is not None
                 else {}
             ),
             **(
