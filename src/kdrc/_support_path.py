@@ -24,15 +24,17 @@ distribution on the support, and its embedding misses the query's ball by
 ``O(h²)``; mixing it with the query's projection (its closest distribution on
 the support, strictly inside the ball) along the segment ``(1 − s) w_t + s w_p``
 with the smallest feasible ``s`` (a quadratic in ``s``) gives a feasible point.
+Where that is not good enough, ``w_t`` is first corrected onto the ball by a
+small change on the anchors' atoms (:meth:`SupportPath._corrected`).
 The projections are certified the same way (interpolated projections bound the
 smallest feasible radius from above, interpolated unit directions from below).
 
 Refinement
 ----------
 Queries whose certified gap exceeds ``tol`` split their interval: the worst
-query and the interval's midpoint become anchors, solved exactly in one batch,
-warm-started from the previous stage's solution (anchors persist from one
-call to the next) or from their neighbours' pools.  After ``max_rounds`` the
+query becomes an anchor (all new anchors of a round are solved in one batch,
+warm-started from the previous stage's solution, as anchors persist from one
+call to the next, or from their neighbours' pools).  After ``max_rounds`` the
 remaining queries are solved exactly.  Every reported bound is therefore a
 certificate; only the work depends on how smooth the path is.  The order of
 the queries only affects the speed: sorted states in one dimension, the
@@ -155,6 +157,10 @@ class SupportPath:
         self.thetas = np.linspace(0.0, 1.0, int(thetas))
         self.projection_tol = float(projection_tol)
         self.max_rounds = int(max_rounds)
+        #: anchors are solved to this fraction of ``tol`` (the rest is the interpolation's)
+        self.anchor_tol = 0.25
+        #: refinement adds the worst query of each failing interval (and, if set, its midpoint)
+        self.split_midpoint = False
         anchor = np.zeros(q, dtype=bool)
         spread = np.linspace(0, q - 1, min(int(n_init), q)).round().astype(np.intp)
         anchor[self.order[np.unique(spread)]] = True
@@ -264,14 +270,14 @@ class SupportPath:
         self._plo[rows] = np.maximum(self._plo[rows], np.maximum(lo, 0.0))
 
     def _add_anchors(self, bad_rows: np.ndarray, score: np.ndarray) -> int:
-        """Split the intervals holding ``bad_rows``: their worst row and midpoint become anchors."""
+        """Split the intervals holding ``bad_rows`` at their worst row (and midpoint if set)."""
         pairs, inv = self._intervals(bad_rows)
         new = []
         for k in range(len(pairs)):
             members = bad_rows[inv == k]
             new.append(members[np.argmax(score[members])])
             pl, pr = self.pos[pairs[k, 0]], self.pos[pairs[k, 1]]
-            if pr - pl > 2:
+            if self.split_midpoint and pr - pl > 2:
                 new.append(self.order[(pl + pr) // 2])
         new = np.unique(np.asarray(new, dtype=np.intp))
         new = new[~self.anchor[new]]
@@ -351,7 +357,7 @@ class SupportPath:
         for rounds in range(1, self.max_rounds + 2):
             if todo.size:
                 exact += todo.size
-                self._solve_exact(todo, vs, rho, 0.25 * tol, primal, dual, g, U)
+                self._solve_exact(todo, vs, rho, self.anchor_tol * tol, primal, dual, g, U)
                 solved[todo] = True
             rows = np.nonzero(~self.anchor)[0]
             if rows.size == 0:
