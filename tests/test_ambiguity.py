@@ -132,6 +132,8 @@ def test_support_reports_both_bounds_of_each_step_when_asked(cme, tmp_path):
     assert "bellman_bounds" not in plain.metadata
 
 
-def test_support_solver_name_is_checked():
+def test_support_solver_name_and_report_flag_are_checked():
     with pytest.raises(InputError, match="solver must be 'path' or 'exact'"):
         MMDSupport(RADII, solver="fast")
+    with pytest.raises(InputError, match="report_bounds must be true or false"):
+        MMDSupport(RADII, report_bounds="yes")

@@ -262,6 +262,10 @@ class MMDSupport:
                 raise InputError("mmd-support: support must be a finite (k, d) array of points")
             object.__setattr__(self, "support", tuple(map(tuple, Z.tolist())))
         positive(self.tol, "mmd-support tol")
+        if not isinstance(self.report_bounds, bool):
+            raise InputError(
+                f"mmd-support: report_bounds must be true or false, got {self.report_bounds!r}"
+            )
         if self.solver not in ("path", "exact"):
             raise InputError(f"mmd-support: solver must be 'path' or 'exact', got {self.solver!r}")
 
