@@ -236,3 +236,13 @@ def test_tied_robust_decisions_follow_the_nominal_q_value(fitted_sd05):
     np.testing.assert_array_equal(huge.policy_index[0], nominal.policy_index[0])
     assert len(np.unique(huge.policy_index[0][:, IN_S])) == 2  # both actions are used
     np.testing.assert_array_equal(huge.policy(0, GRID)[:, 0], nominal.policy(0, GRID)[:, 0])
+
+
+def test_actions_closer_than_the_certified_gap_tie_and_go_to_the_nominal_best():
+    from kdrc.dp import _choose
+
+    W = np.array([[[0.5], [0.50005]]])  # (n, M, R): action 1 better by 5e-5
+    nominal = np.array([[0.9, 0.1]])  # the nominal value prefers action 0
+    assert _choose(W, nominal, maximize=True)[0, 0] == 1
+    assert _choose(W, nominal, maximize=True, slack=1e-4)[0, 0] == 0
+    assert _choose(W, nominal, maximize=True, slack=1e-6)[0, 0] == 1

@@ -304,6 +304,13 @@ class _BoundMMDSupport:
 
     #: bellman_step passes ``needed`` (the rows whose values the DP keeps)
     skips_rows = True
+
+    @property
+    def gap_tol(self) -> float:
+        """Certified gap of each worst case, relative to the range of the values: the DP
+        treats actions whose bounds differ by less as tied (broken by the nominal value)."""
+        return float(self.spec.tol)
+
     #: with ``report_bounds``: the primal bounds of the last call, (n, M, R)
     last_other = None
 

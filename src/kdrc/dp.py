@@ -119,7 +119,10 @@ def bellman_step(
         # Decide on the unclipped bound and clip only the value: clipping is monotone, so
         # the value is the same, but bounds below 0 for every action still rank them.
         W = bound.worst_case(v_next, gram, actions, "inf", **kw)
-    idx = _choose(W, tiebreak, maximize=not cost)
+    # bounds certified only to a gap cannot rank actions closer than that gap
+    vals_next = np.asarray(v_next if extra_values is None else extra_values, dtype=float)
+    spread = float(np.ptp(vals_next)) if vals_next.size else 0.0
+    idx = _choose(W, tiebreak, maximize=not cost, slack=getattr(bound, "gap_tol", 0.0) * spread)
     best = np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :]
     if cost:
         vals = best
@@ -148,13 +151,19 @@ def _other_side(problem: Problem, W_other: np.ndarray, terms: StageTerms) -> np.
     return np.where(terms.inside[:, None], best, 0.0)
 
 
-def _choose(W: np.ndarray, tiebreak: np.ndarray | None, maximize: bool) -> np.ndarray:
-    """Optimal action per query and radius, ties broken by ``tiebreak`` (n, M)."""
+def _choose(
+    W: np.ndarray, tiebreak: np.ndarray | None, maximize: bool, slack: float = 0.0
+) -> np.ndarray:
+    """Optimal action per query and radius, ties broken by ``tiebreak`` (n, M).
+
+    Bounds within ``max(1e-9 · max(1, |best|), slack)`` of the best tie (``slack``: the
+    certified gap of sets whose worst cases are bounds, not exact values).
+    """
     sign = 1.0 if maximize else -1.0
     if tiebreak is None:
         return np.argmax(sign * W, axis=1)
     best = np.max(sign * W, axis=1, keepdims=True)
-    tied = sign * W >= best - 1e-9 * np.maximum(1.0, np.abs(best))
+    tied = sign * W >= best - np.maximum(1e-9 * np.maximum(1.0, np.abs(best)), slack)
     key = np.where(tied, sign * tiebreak[:, :, None], -np.inf)
     return np.argmax(key, axis=1)
 
