@@ -1047,19 +1047,7 @@ class SupportProblem:
         -------
         SupportSolution
         """
-        if sense not in ("inf", "sup"):
-            raise InputError(f"sense must be 'inf' or 'sup', got {sense!r}")
-        if on_infeasible not in ("restore", "nan", "raise"):
-            raise InputError(
-                f"on_infeasible must be 'restore', 'nan' or 'raise', got {on_infeasible!r}"
-            )
-        if not np.isfinite(tol) or tol <= 0:
-            raise InputError(f"tol must be a finite number > 0, got {tol!r}")
-        v = np.asarray(v, dtype=float).reshape(-1)
-        if v.shape != (self.m,):
-            raise ShapeError(f"v must have {self.m} entries (one per support point), got {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise InputError("v contains non-finite values")
+        v = _check_solve_args(v, self.m, sense, on_infeasible, tol)
         eps_arr = np.broadcast_to(np.asarray(eps, dtype=float), (self.q,)).copy()
         if not np.all(np.isfinite(eps_arr)) or np.any(eps_arr < 0):
             raise InputError(f"eps must be finite and >= 0, got {eps!r}")
@@ -1090,11 +1078,9 @@ class SupportProblem:
         vmin, vmax = float(vs.min()), float(vs.max())
         gap = np.maximum(primal - dual, 0.0)
         converged = gap <= tol * max(vmax - vmin, 1e-300)
-        values = np.clip(dual, vmin, vmax)
-        if sense == "sup":
-            primal, dual, values = -primal, -dual, -values
-        if on_infeasible == "nan":
-            values = np.where(restored, np.nan, values)
+        values, primal, dual = _conservative(
+            primal, dual, vmin, vmax, sense, restored, on_infeasible
+        )
         return SupportSolution(
             values=values,
             primal=primal,
@@ -1435,6 +1421,34 @@ def _mix_into_ball(e: np.ndarray, e0: np.ndarray, rho: np.ndarray) -> np.ndarray
     x = (1 - th)[:, None] * e + th[:, None] * e0
     outside = np.einsum("qr,qr->q", x, x) > rho * rho
     return np.where(outside, 1.0, th)
+
+
+def _check_solve_args(v, m: int, sense: str, on_infeasible: str, tol: float) -> np.ndarray:
+    """The checks shared by the solvers' ``solve``; returns ``v`` as a float (m,) array."""
+    if sense not in ("inf", "sup"):
+        raise InputError(f"sense must be 'inf' or 'sup', got {sense!r}")
+    if on_infeasible not in ("restore", "nan", "raise"):
+        raise InputError(
+            f"on_infeasible must be 'restore', 'nan' or 'raise', got {on_infeasible!r}"
+        )
+    if not np.isfinite(tol) or tol <= 0:
+        raise InputError(f"tol must be a finite number > 0, got {tol!r}")
+    v = np.asarray(v, dtype=float).reshape(-1)
+    if v.shape != (m,):
+        raise ShapeError(f"v must have {m} entries (one per support point), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise InputError("v contains non-finite values")
+    return v
+
+
+def _conservative(primal, dual, vmin, vmax, sense, restored, on_infeasible):
+    """Values (the dual side clipped to the range of v), primal and dual in ``sense``'s sign."""
+    values = np.clip(dual, vmin, vmax)
+    if sense == "sup":
+        primal, dual, values = -primal, -dual, -values
+    if on_infeasible == "nan":
+        values = np.where(restored, np.nan, values)
+    return values, primal, dual
 
 
 def support_worst_case(

@@ -48,7 +48,13 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ._mmd_support import RADIUS_FLOOR, SupportProblem, _widen
+from ._mmd_support import (
+    RADIUS_FLOOR,
+    SupportProblem,
+    _check_solve_args,
+    _conservative,
+    _widen,
+)
 from .errors import InputError, ShapeError
 
 __all__ = ["PathSolution", "SupportPath"]
@@ -315,19 +321,7 @@ class SupportPath:
         """
         P = self.problem
         q, m = P.q, P.m
-        if sense not in ("inf", "sup"):
-            raise InputError(f"sense must be 'inf' or 'sup', got {sense!r}")
-        if on_infeasible not in ("restore", "nan", "raise"):
-            raise InputError(
-                f"on_infeasible must be 'restore', 'nan' or 'raise', got {on_infeasible!r}"
-            )
-        if not np.isfinite(tol) or tol <= 0:
-            raise InputError(f"tol must be a finite number > 0, got {tol!r}")
-        v = np.asarray(v, dtype=float).reshape(-1)
-        if v.shape != (m,):
-            raise ShapeError(f"v must have {m} entries (one per support point), got {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise InputError("v contains non-finite values")
+        v = _check_solve_args(v, m, sense, on_infeasible, tol)
         try:
             eps = np.broadcast_to(np.asarray(eps, dtype=float), (q,)).copy()
         except ValueError:
@@ -379,11 +373,9 @@ class SupportPath:
                     self.anchor[bad] = True
         dual = np.minimum(dual, primal)
         gap = np.maximum(primal - dual, 0.0)
-        values = np.clip(dual, vmin, vmax)
-        if sense == "sup":
-            primal, dual, values = -primal, -dual, -values
-        if on_infeasible == "nan":
-            values = np.where(restored, np.nan, values)
+        values, primal, dual = _conservative(
+            primal, dual, vmin, vmax, sense, restored, on_infeasible
+        )
         return PathSolution(
             values=values,
             primal=primal,
