@@ -61,6 +61,8 @@ __all__ = ["PathSolution", "SupportPath"]
 
 #: Entries below this are flushed to zero before dense solves (avoids subnormal arithmetic).
 _TINY = 1e-30
+#: Anchors are solved to this fraction of ``tol``; the rest is left to the interpolation.
+_ANCHOR_TOL = 0.25
 
 
 @dataclass
@@ -163,10 +165,6 @@ class SupportPath:
         self.thetas = np.linspace(0.0, 1.0, int(thetas))
         self.projection_tol = float(projection_tol)
         self.max_rounds = int(max_rounds)
-        #: anchors are solved to this fraction of ``tol`` (the rest is the interpolation's)
-        self.anchor_tol = 0.25
-        #: refinement adds the worst query of each failing interval (and, if set, its midpoint)
-        self.split_midpoint = False
         anchor = np.zeros(q, dtype=bool)
         spread = np.linspace(0, q - 1, min(int(n_init), q)).round().astype(np.intp)
         anchor[self.order[np.unique(spread)]] = True
@@ -175,10 +173,10 @@ class SupportPath:
         self._pool = np.full((q, 1), -2, dtype=np.intp)
         self._pw = np.zeros((q, 1))
         # projections of every query: (left row, right row, t) of the interpolation
-        self._prep: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._prep = (np.arange(q), np.arange(q), np.zeros(q))
         self._phi = np.full(q, np.inf)
         self._plo = np.zeros(q)
-        self._rho: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._rho: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # by eps.tobytes()
         self._atoms: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     # -- intervals ---------------------------------------------------------
@@ -228,7 +226,7 @@ class SupportPath:
             Pr = P._projection(rows=A)
             self._phi[A] = Pr["hi"][A]
             self._plo[A] = Pr["lo"][A]
-        L, R, t = self._prep_all()
+        L, R, t = self._prep
         A = np.nonzero(self.anchor)[0]
         L[A], R[A], t[A] = A, A, 0.0
         restored = key < self._phi
@@ -236,12 +234,6 @@ class SupportPath:
         rho = np.maximum(rho, self._phi + RADIUS_FLOOR)
         self._rho[h] = (rho, restored)
         return rho, restored
-
-    def _prep_all(self):
-        if self._prep is None:
-            q = self.problem.q
-            self._prep = (np.arange(q), np.arange(q), np.zeros(q))
-        return self._prep
 
     def _interpolate_projection(self, rows: np.ndarray, Pr: dict) -> None:
         """Upper and lower bounds on the smallest feasible radius from the neighbouring anchors."""
@@ -255,7 +247,7 @@ class SupportPath:
         t = np.clip(t, 0.0, 1.0)
         e = uL + t[:, None] * d - c
         hi = np.sqrt(np.einsum("qr,qr->q", e, e))
-        pl, pr, pt = self._prep_all()
+        pl, pr, pt = self._prep
         better = hi < self._phi[rows]
         rb = rows[better]
         self._phi[rb] = hi[better]
@@ -276,16 +268,12 @@ class SupportPath:
         self._plo[rows] = np.maximum(self._plo[rows], np.maximum(lo, 0.0))
 
     def _add_anchors(self, bad_rows: np.ndarray, score: np.ndarray) -> int:
-        """Split the intervals holding ``bad_rows`` at their worst row (and midpoint if set)."""
-        pairs, inv = self._intervals(bad_rows)
-        new = []
-        for k in range(len(pairs)):
-            members = bad_rows[inv == k]
-            new.append(members[np.argmax(score[members])])
-            pl, pr = self.pos[pairs[k, 0]], self.pos[pairs[k, 1]]
-            if self.split_midpoint and pr - pl > 2:
-                new.append(self.order[(pl + pr) // 2])
-        new = np.unique(np.asarray(new, dtype=np.intp))
+        """Split the intervals holding ``bad_rows`` at their worst row."""
+        _, inv = self._intervals(bad_rows)
+        o = np.lexsort((-score[bad_rows], inv))  # by interval, worst first (stable)
+        first = np.ones(o.size, dtype=bool)
+        first[1:] = inv[o][1:] != inv[o][:-1]
+        new = np.unique(bad_rows[o][first])
         new = new[~self.anchor[new]]
         self.anchor[new] = True
         return int(new.size)
@@ -351,7 +339,7 @@ class SupportPath:
         for rounds in range(1, self.max_rounds + 2):
             if todo.size:
                 exact += todo.size
-                self._solve_exact(todo, vs, rho, self.anchor_tol * tol, primal, dual, g, U)
+                self._solve_exact(todo, vs, rho, _ANCHOR_TOL * tol, primal, dual, g, U)
                 solved[todo] = True
             rows = np.nonzero(~self.anchor)[0]
             if rows.size == 0:
@@ -455,9 +443,9 @@ class SupportPath:
         D = (H[inv] - np.einsum("qr,qtr->qt", c, Gk[inv]) - ro[:, None] * Gn[inv]).max(axis=1)
         dual[rows] = np.maximum(dual[rows], np.maximum(D, float(vs.min())))
         # feasible points: interpolated anchor solutions mixed with the projection
-        Pr = P._projection(rows=np.unique(np.concatenate([pairs.ravel(), *self._prep_rows(rows)])))
-        pl, pr_, pt = self._prep_all()
+        pl, pr_, pt = self._prep
         Lp, Rp, tp = pl[rows], pr_[rows], pt[rows]
+        Pr = P._projection(rows=np.unique(np.concatenate([pairs.ravel(), Lp, Rp])))
         up = (1.0 - tp)[:, None] * Pr["u"][Lp] + tp[:, None] * Pr["u"][Rp]
         vp_anchor = _sparse_dot(Pr["idx"], Pr["w"], vs)
         vp = (1.0 - tp) * vp_anchor[Lp] + tp * vp_anchor[Rp]
@@ -468,22 +456,22 @@ class SupportPath:
             :, None, :
         ]
         Vt = (1.0 - T)[None, :] * primal[L][:, None] + T[None, :] * primal[R][:, None]
-        dlt = ep[:, None, :] - et
-        a = np.einsum("qtr,qtr->qt", dlt, dlt)
-        bq = np.einsum("qtr,qtr->qt", et, dlt)
-        c0 = np.einsum("qtr,qtr->qt", et, et) - (target**2)[:, None]
-        disc = np.maximum(bq * bq - a * c0, 0.0)
-        denom = -bq + np.sqrt(disc)
-        s = np.where(c0 <= 0, 0.0, c0 / np.where(denom > 0, denom, 1.0))
-        inside = (np.einsum("qr,qr->q", ep, ep) < target**2)[:, None]
-        ok = (c0 <= 0) | (inside & (denom > 0) & (s <= 1.0))
-        prim = np.where(ok, (1.0 - s) * Vt + s * vp[:, None], np.inf).min(axis=1)
+        nT = len(T)
+        prim = _mix_value(
+            et.reshape(-1, P.r),
+            Vt.ravel(),
+            np.repeat(ep, nT, axis=0),
+            np.repeat(vp, nT),
+            np.repeat(target, nT),
+        )
+        prim = prim.reshape(-1, nT).min(axis=1)
+        inside = np.einsum("qr,qr->q", ep, ep) < target**2
         # the minimiser of v alone, where it lies in the ball
         jstar = int(np.argmin(vs))
         e_star = F[jstar][None, :] - c
         triv = np.einsum("qr,qr->q", e_star, e_star) <= target**2
         prim = np.where(triv, float(vs.min()), prim)
-        prim = np.where(inside[:, 0], np.minimum(prim, vp), prim)
+        prim = np.where(inside, np.minimum(prim, vp), prim)
         prim = np.minimum(primal[rows], prim)
         # the corrected points only where the cheap ones leave the gap above tol
         open_ = np.nonzero(prim - dual[rows] > atol)[0]
@@ -582,10 +570,6 @@ class SupportPath:
             val0 = wt @ vs[S]
             best = np.minimum(best, _mix_value(et, val0, ep[mem], vp[mem], tgt))
             out[mem] = best
-
-    def _prep_rows(self, rows):
-        pl, pr, _ = self._prep_all()
-        return pl[rows], pr[rows]
 
 
 def _mix_value(e, val, ep, vp, target) -> np.ndarray:
