@@ -108,11 +108,7 @@ def bellman_step(
     kw = {} if extra_values is None else {"extra_values": extra_values}
     cost = isinstance(problem, CostProblem)
     if getattr(bound, "skips_rows", False) and not cost:
-        # the values the DP keeps: inside the safe set (and, for reach-avoid, not in the target)
-        keep = terms.inside
-        if isinstance(problem, ReachAvoidProblem):
-            keep = keep & ~terms.target
-        kw["needed"] = keep
+        kw["needed"] = _kept(problem, terms)
     if cost:
         W = terms.stage_cost[:, :, None] + bound.worst_case(v_next, gram, actions, "sup", **kw)
     else:
@@ -120,20 +116,31 @@ def bellman_step(
         # the value is the same, but bounds below 0 for every action still rank them.
         W = bound.worst_case(v_next, gram, actions, "inf", **kw)
     # bounds certified only to a gap cannot rank actions closer than that gap
-    vals_next = np.asarray(v_next if extra_values is None else extra_values, dtype=float)
-    spread = float(np.ptp(vals_next)) if vals_next.size else 0.0
-    idx = _choose(W, tiebreak, maximize=not cost, slack=getattr(bound, "gap_tol", 0.0) * spread)
+    slack = 0.0
+    gap_tol = getattr(bound, "gap_tol", 0.0)
+    if gap_tol > 0 and tiebreak is not None:
+        vals_next = np.asarray(v_next if extra_values is None else extra_values, dtype=float)
+        slack = gap_tol * (float(np.ptp(vals_next)) if vals_next.size else 0.0)
+    idx = _choose(W, tiebreak, maximize=not cost, slack=slack)
     best = np.take_along_axis(W, idx[:, None, :], 1)[:, 0, :]
-    if cost:
-        vals = best
-    else:
-        best = np.clip(best, 0.0, 1.0)
-        if isinstance(problem, ReachAvoidProblem):
-            go_on = (terms.inside & ~terms.target)[:, None]
-            vals = np.where(terms.target[:, None], 1.0, np.where(go_on, best, 0.0))
-        else:
-            vals = np.where(terms.inside[:, None], best, 0.0)
+    vals = best if cost else _stage_values(problem, best, terms)
     return (vals, idx, W) if return_q else (vals, idx)
+
+
+def _kept(problem: Problem, terms: StageTerms) -> np.ndarray:
+    """Rows whose backed-up value a safety / reach-avoid DP keeps: inside the safe set
+    (and, for reach-avoid, not in the target, where the value is 1)."""
+    if isinstance(problem, ReachAvoidProblem):
+        return terms.inside & ~terms.target
+    return terms.inside
+
+
+def _stage_values(problem: Problem, best: np.ndarray, terms: StageTerms) -> np.ndarray:
+    """Values of a safety / reach-avoid stage from the best bound per row (n, R)."""
+    vals = np.where(_kept(problem, terms)[:, None], np.clip(best, 0.0, 1.0), 0.0)
+    if isinstance(problem, ReachAvoidProblem):
+        vals = np.where(terms.target[:, None], 1.0, vals)
+    return vals
 
 
 def _other_side(problem: Problem, W_other: np.ndarray, terms: StageTerms) -> np.ndarray:
@@ -144,11 +151,7 @@ def _other_side(problem: Problem, W_other: np.ndarray, terms: StageTerms) -> np.
     """
     if isinstance(problem, CostProblem):
         return (terms.stage_cost[:, :, None] + W_other).min(axis=1)
-    best = np.clip(W_other.max(axis=1), 0.0, 1.0)
-    if isinstance(problem, ReachAvoidProblem):
-        go_on = (terms.inside & ~terms.target)[:, None]
-        return np.where(terms.target[:, None], 1.0, np.where(go_on, best, 0.0))
-    return np.where(terms.inside[:, None], best, 0.0)
+    return _stage_values(problem, W_other.max(axis=1), terms)
 
 
 def _choose(
