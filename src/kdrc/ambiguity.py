@@ -300,7 +300,7 @@ class _BoundMMDSupport:
     extra_points: np.ndarray | None  # support points whose values the DP must provide
     calibration: object = None
     diagnostics: dict = field(default_factory=lambda: {"max_gap": 0.0, "restored": 0, "solved": 0})
-    _warm: dict = field(default_factory=dict)
+    _warm: dict = field(default_factory=dict)  # per-gram state for grams without a cache
 
     #: bellman_step passes ``needed`` (the rows whose values the DP keeps)
     skips_rows = True
@@ -374,14 +374,14 @@ class _BoundMMDSupport:
     def _path_worst_case(self, Vs, gram, acts, sense, rows, out, other) -> None:
         states = getattr(gram, "states", None)
         for j in range(acts.shape[0]):
-            key = ("path", id(gram), j)
-            entry = self._warm.get(key)
+            store = _per_gram(self, gram)
+            entry = store.get(("path", j))
             if entry is None or entry[0] is not gram or not np.array_equal(entry[1], rows):
                 beta, extra_eps = self._weights(gram, acts, rows, j)
                 st = None if states is None or len(states) != gram.shape[0] else states[rows]
                 path = SupportPath(beta, factor=self.F, states=st)
                 entry = (gram, rows, path, extra_eps)
-                self._warm[key] = entry
+                store[("path", j)] = entry
             _, _, path, extra_eps = entry
             for r, eps in enumerate(self.radii):
                 sol = path.solve(Vs[:, r], eps + extra_eps, sense=sense, tol=self.spec.tol)
@@ -392,12 +392,12 @@ class _BoundMMDSupport:
 
     def _exact_worst_case(self, Vs, gram, acts, sense, rows, out, other) -> None:
         for j in range(acts.shape[0]):
-            key = ("exact", id(gram), j)
-            entry = self._warm.get(key)
+            store = _per_gram(self, gram)
+            entry = store.get(("exact", j))
             if entry is None or entry[0] is not gram or not np.array_equal(entry[1], rows):
                 beta, extra_eps = self._weights(gram, acts, rows, j)
                 entry = (gram, rows, beta, extra_eps, {})
-                self._warm[key] = entry
+                store[("exact", j)] = entry
             _, _, beta, extra_eps, warm = entry
             for r, eps in enumerate(self.radii):
                 for start in range(0, rows.size, self.spec.block):
@@ -416,6 +416,19 @@ class _BoundMMDSupport:
                     if other is not None:
                         other[rows[sl], j, r] = sol.primal
                     self._record(sol)
+
+
+def _per_gram(owner, gram) -> dict:
+    """Where a bound keeps what it derives from one query Gram from stage to stage.
+
+    The gram's own cache when it has one (a :class:`QueryGram`), so it is freed with
+    the gram, rather than growing with every new set of queries (e.g. one per call of
+    ``DPResult.evaluate``); otherwise the bound's dict, keyed by the gram's id.
+    """
+    cache = getattr(gram, "cache", None)
+    if isinstance(cache, dict):
+        return cache.setdefault(("ambiguity", id(owner)), {})
+    return owner._warm.setdefault(id(gram), {})
 
 
 def _row_block(gram, sl: slice):
@@ -518,7 +531,7 @@ class _BoundMoment:
     noise: tuple | None
     system: object = None
     radii: tuple[float, ...] = (0.0,)
-    # optimal bases per (query block, action, sense), reused by the next stage
+    # optimal bases per (action, sense), reused by the next stage: see _per_gram
     _warm: dict = field(default_factory=dict)
 
     def worst_case(self, values, gram, actions, sense: Sense) -> np.ndarray:
@@ -542,7 +555,7 @@ class _BoundMoment:
                 states = self._query_states(gram, n)
                 mean = self.system.mean_next(states, acts[j]) + self.noise[0]
                 cov = np.broadcast_to(self.noise[1], (n, d, d))
-            warm = self._warm.setdefault((id(gram), j, sense), MomentWarmStart())
+            warm = _per_gram(self, gram).setdefault((j, sense), MomentWarmStart())
             out[:, j, 0] = moment_worst_case(
                 V[:, 0], Z, mean, cov, self.spec.b, self.spec.c, sense=sense, warm=warm
             )
