@@ -31,11 +31,10 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import kdrc._support_path as path_module
+from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
 from kdrc.ambiguity import MMDSupport
-from kdrc.cli import TCL_SAFE, _tcl_methods
-from kdrc.config import parse_config
+from kdrc.cli import TCL_SAFE
 from kdrc.dp import solve
-from kdrc.systems import TCL, sample_transitions
 
 
 def main() -> None:
@@ -63,28 +62,15 @@ def main() -> None:
         return sol
 
     with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
-        tr = sample_transitions(
-            TCL(),
-            args.samples,
-            lower=[TCL_SAFE[0]],
-            upper=[TCL_SAFE[1]],
-            seed=args.seed,
-            state_names=("temp",),
-            action_names=("on",),
-        )
-        _, doc = _tcl_methods("tcl.csv")["defaults"]
         amb_doc = {"type": "mmd-support", "radii": [args.eps], "tol": args.tol}
         if args.rank_tol is not None:
             amb_doc["rank_tol"] = args.rank_tol
-        doc = {**doc, "ambiguity": amb_doc}
+        changes = {"ambiguity": lambda _: amb_doc}
         if args.horizon is not None:
-            doc = {**doc, "problem": {**doc["problem"], "horizon": args.horizon}}
-        cfg = parse_config(doc, base_dir=Path(tmp), source="bench.toml")
-        problem, amb, points = cfg.build_problem(), cfg.build_ambiguity(), cfg.grid()
-        cme = cfg.build_embedding(tr)
-        t0 = time.perf_counter()
-        cme.fit(tr)
-        fit_s = time.perf_counter() - t0
+            changes["problem"] = lambda pr: {**pr, "horizon": args.horizon}
+        problem, amb, points, cme, fit_s = tcl_workload(
+            args.samples, args.seed, "defaults", Path(tmp), **changes
+        )
         path_module.SupportPath.solve = observed
         try:
             t0 = time.perf_counter()

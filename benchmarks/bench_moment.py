@@ -33,11 +33,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import kdrc.ambiguity as ambiguity_module
+from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
 from kdrc import _moment
-from kdrc.cli import TCL_SAFE, _tcl_methods
-from kdrc.config import parse_config
 from kdrc.dp import solve
-from kdrc.systems import TCL, sample_transitions
 
 
 def main() -> None:
@@ -72,23 +70,13 @@ def main() -> None:
         return out
 
     with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
-        tr = sample_transitions(
-            TCL(),
+        problem, amb, points, cme, fit_s = tcl_workload(
             args.samples,
-            lower=[TCL_SAFE[0]],
-            upper=[TCL_SAFE[1]],
-            seed=args.seed,
-            state_names=("temp",),
-            action_names=("on",),
+            args.seed,
+            "moment",
+            Path(tmp),
+            embedding=lambda e: {**e, "seed": args.seed},
         )
-        _, doc = _tcl_methods("tcl.csv")["moment"]
-        doc = {**doc, "embedding": {**doc.get("embedding", {}), "seed": args.seed}}
-        cfg = parse_config(doc, base_dir=Path(tmp), source="moment.toml")
-        problem, amb, points = cfg.build_problem(), cfg.build_ambiguity(), cfg.grid()
-        cme = cfg.build_embedding(tr)
-        t0 = time.perf_counter()
-        cme.fit(tr)
-        fit_s = time.perf_counter() - t0
         ambiguity_module.moment_worst_case = observed
         try:
             t0 = time.perf_counter()

@@ -1,0 +1,42 @@
+"""The paper-size TCL workload shared by the DP benchmarks (bench_moment, bench_mmd_support).
+
+``m`` TCL transitions from states uniform on the safe set, and one method of
+``kdrc reproduce tcl`` (``kdrc.cli._tcl_methods``), its problem document
+optionally changed, parsed and built through the library's normal path
+(``Config.build_*``); the embedding is fitted and the fit timed.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from kdrc.cli import TCL_SAFE, _tcl_methods
+from kdrc.config import parse_config
+from kdrc.systems import TCL, sample_transitions
+
+
+def tcl_workload(samples: int, seed: int, method: str, base_dir: Path, **changes):
+    """(problem, ambiguity, output points, fitted embedding, fit seconds).
+
+    ``changes`` replace whole sections of the method's document (``ambiguity=``,
+    ``embedding=``, ``problem=``), each given as a function of the old section.
+    """
+    tr = sample_transitions(
+        TCL(),
+        samples,
+        lower=[TCL_SAFE[0]],
+        upper=[TCL_SAFE[1]],
+        seed=seed,
+        state_names=("temp",),
+        action_names=("on",),
+    )
+    _, doc = _tcl_methods("tcl.csv")[method]
+    for section, change in changes.items():
+        doc = {**doc, section: change(doc.get(section, {}))}
+    cfg = parse_config(doc, base_dir=base_dir, source=f"{method}.toml")
+    problem, amb, points = cfg.build_problem(), cfg.build_ambiguity(), cfg.grid()
+    cme = cfg.build_embedding(tr)
+    t0 = time.perf_counter()
+    cme.fit(tr)
+    return problem, amb, points, cme, time.perf_counter() - t0
