@@ -298,3 +298,38 @@ def test_anchored_mode_is_certified():
     np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-12)
     assert np.all(np.linalg.norm(W @ F - prob.b, axis=1) <= anch.eps_used * (1 + 1e-9))
     np.testing.assert_allclose(W @ v, anch.primal, atol=1e-10)
+
+
+def test_spd_system_solves_and_survives_bad_members():
+    """The IPMs' factored Newton systems: exact on SPD members (vs numpy's LU
+    solve, to round-off), a shifted factor on a PSD-singular or indefinite one,
+    and a finite diagonal fallback on a non-finite one, without failing the batch."""
+    from kdrc._mmd_support import _SPDSystem
+
+    rng = np.random.default_rng(3)
+    s = 12
+    A = rng.standard_normal((5, s, s))
+    H = A @ A.transpose(0, 2, 1) + np.eye(s)
+    Q = np.linalg.qr(A[1])[0]
+    lam = np.concatenate([np.geomspace(1.0, 1e-3, s - 1), [-1e-13]])
+    H[1] = (Q * lam) @ Q.T  # indefinite by round-off: one eigenvalue -1e-13
+    H[2] = -np.eye(s)  # indefinite
+    H[3, 0, 0] = np.nan
+    rhs = rng.standard_normal((5, s))
+    H0 = H.copy()
+    X, Y = _SPDSystem(H).solve(rhs)
+    good = [0, 4]
+    np.testing.assert_allclose(
+        X[good], np.linalg.solve(H0[good], rhs[good][..., None])[..., 0], rtol=1e-10, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        Y[good], np.linalg.solve(H0[good], np.ones((2, s, 1)))[..., 0], rtol=1e-10, atol=1e-12
+    )
+    # the member indefinite by round-off is solved with one of the documented
+    # shifts, 1e-12 (1 + max |diag|) 100^k (the first; condition ~1e12, hence 1e-3)
+    base = 1e-12 * (1.0 + np.abs(np.diag(H0[1])).max())
+    shifted = [np.linalg.solve(H0[1] + base * 100.0**k * np.eye(s), rhs[1]) for k in range(8)]
+    np.testing.assert_allclose(X[1], shifted[0], rtol=1e-3)
+    assert not np.allclose(X[1], shifted[1], rtol=1e-3)
+    assert np.all(np.isfinite(X))
+    np.testing.assert_allclose(X[2], rhs[2])  # the |diagonal| fallback of -I is I

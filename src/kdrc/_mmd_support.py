@@ -40,8 +40,8 @@ far minimisers of ``v``.  Each query is solved by column generation:
    ``‖R w + Qᵀa‖ <= sqrt(ε² − ‖a_⊥‖²)``.  It is solved by a batched
    primal-dual interior-point method for the nonnegative orthant × one
    second-order cone (Mehrotra predictor-corrector, Nesterov-Todd scaling;
-   per query one ``s × s`` system, all queries stacked in one
-   ``numpy.linalg.solve``);
+   per iteration and query one ``s × s`` SPD system, factored once by a
+   batched Cholesky for both the predictor and the corrector);
 2. its cone multiplier gives the dual point ``g`` (plus the optimal multiple of
    ``a_⊥``); one matrix product ``F g`` over all support points evaluates the
    exact certificate ``D(g)`` and the reduced costs ``v_j + F_j g``;
@@ -98,6 +98,8 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 from .errors import InputError, ShapeError
 from .lowrank import pivoted_cholesky  # re-exported: the support factor
@@ -146,16 +148,26 @@ def _factor_from_gram(K: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
+def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Stacked ``A_i x_i`` (BLAS matmul; ``einsum`` would not use it)."""
+    return (A @ x[:, :, None])[:, :, 0]
+
+
+def _mtv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Stacked ``A_iᵀ x_i``."""
+    return (x[:, None, :] @ A)[:, 0, :]
+
+
 def _simplex_lsq(
     G: np.ndarray, u0: np.ndarray, *, maxit: int = 60, tol: float = 1e-12
 ) -> np.ndarray:
     """Batched primal-dual IPM for ``min ‖Gᵀw − u0‖²  s.t.  w ∈ Δ_s``.
 
     Mehrotra predictor-corrector on the convex QP; per iteration one stacked
-    ``s × s`` solve with ``2 G Gᵀ + diag(z/w)``.  Components of the gradient
-    along ``1`` are absorbed by the multiplier of ``Σ w = 1`` (they would
-    otherwise swamp the Newton matrix when ``u0`` lies off the affine hull of
-    the columns).  Each query stops at ``tol`` or when it stalls; the best
+    ``s × s`` Cholesky factor of ``2 G Gᵀ + diag(z/w)``, used by both steps.
+    Components of the gradient along ``1`` are absorbed by the multiplier of
+    ``Σ w = 1`` (they would otherwise swamp the Newton matrix when ``u0`` lies
+    off the affine hull of the columns).  Each query stops at ``tol`` or when it stalls; the best
     iterate is returned.  ``G`` is (q, s, r), ``u0`` (q, r), scaled by the
     caller so that the objective at the uniform weights is about one.
     """
@@ -165,7 +177,6 @@ def _simplex_lsq(
     z = np.ones((q, s))
     nu = np.zeros(q)
     act = np.arange(q)
-    eye = np.eye(s, dtype=bool)
     best = np.full(q, np.inf)
     stall = np.zeros(q, dtype=np.intp)
     bw = w.copy()
@@ -179,8 +190,8 @@ def _simplex_lsq(
             break
         Ga, ua, Ka = G[act], u0[act], K2[act]
         wa, za, nua = w[act], z[act], nu[act]
-        e = np.einsum("qsr,qs->qr", Ga, wa) - ua
-        gq = 2.0 * np.einsum("qsr,qr->qs", Ga, e)
+        e = _mtv(Ga, wa) - ua
+        gq = 2.0 * _mv(Ga, e)
         gq -= gq.mean(axis=1, keepdims=True)
         r_d = gq - za - nua[:, None]
         r_e = wa.sum(axis=1) - 1.0
@@ -200,13 +211,15 @@ def _simplex_lsq(
             Ka, wa, za, nua = Ka[keep], wa[keep], za[keep], nua[keep]
             r_d, r_e, mu = r_d[keep], r_e[keep], mu[keep]
         M = Ka.copy()
-        M[:, eye] += np.minimum(za / wa, 1e200)
-        M[:, eye] += 1e-14 * (1.0 + np.abs(M[:, eye]).max(axis=1))[:, None]
+        Md = M.reshape(len(act), -1)[:, :: s + 1]  # view of the diagonals
+        Md += np.minimum(za / wa, 1e200)
+        Md += 1e-14 * (1.0 + np.abs(Md).max(axis=1))[:, None]
 
-        def _solve(rc, M=M, wa=wa, za=za, r_d=r_d, r_e=r_e):
+        sysm = _SPDSystem(M)  # one factor for the predictor and the corrector
+
+        def _solve(rc, sysm=sysm, wa=wa, za=za, r_d=r_d, r_e=r_e):
             rhs = -r_d + rc / wa
-            sol = _batched_solve(M, np.stack([rhs, np.ones_like(rhs)], axis=2))
-            x, y = sol[:, :, 0], sol[:, :, 1]
+            x, y = sysm.solve(rhs)
             dnu = (-r_e - x.sum(axis=1)) / y.sum(axis=1)
             dw = x + dnu[:, None] * y
             dz = (rc - za * dw) / wa
@@ -329,8 +342,9 @@ def _socp_ipm_impl(
     Nesterov-Todd scaling, as in CVXOPT's ``coneqp``; the cone constraint is
     handled exactly by the step to the boundary, so the curvature of the ball
     never derails the iteration.  Per iteration and query one ``s × s`` system
-    ``diag(z/w) + Rᵀ W⁻² R`` (a Gram matrix plus a rank-one term) is solved,
-    all queries stacked in :func:`numpy.linalg.solve`.  ``w0`` should be
+    ``diag(z/w) + Rᵀ W⁻² R`` (a Gram matrix plus a rank-one term) is factored
+    once, all queries stacked in one batched Cholesky, and serves both the
+    predictor and the corrector.  ``w0`` should be
     strictly feasible (otherwise the cone slack starts lifted into the interior
     and the ball residual is driven to zero on the way); each query stops at
     ``tol`` (residuals and complementarity) or when it stalls, and its best
@@ -347,7 +361,7 @@ def _socp_ipm_impl(
     x = np.array(w0, dtype=float)
     y = np.zeros(q)
     s_lp = x.copy()
-    s_sc = np.concatenate([np.ones((q, 1)), np.einsum("qks,qs->qk", R, x) + ahat], axis=1)
+    s_sc = np.concatenate([np.ones((q, 1)), _mv(R, x) + ahat], axis=1)
     # an infeasible start is allowed: lift the cone slack into the interior
     s_sc[:, 0] = np.maximum(1.0, 1.1 * np.sqrt(np.einsum("qi,qi->q", s_sc[:, 1:], s_sc[:, 1:])))
     z_lp = np.ones((q, s))
@@ -359,7 +373,6 @@ def _socp_ipm_impl(
     stall = np.zeros(q, dtype=np.intp)
     bx, bz = x.copy(), z_sc.copy()
     act = np.arange(q)
-    eye = np.eye(s, dtype=bool)
     n_deg = s + 1.0
     for _it in range(maxit):
         if act.size == 0:
@@ -368,10 +381,10 @@ def _socp_ipm_impl(
         xa, ya = x[act], y[act]
         sl, ss, zl, zs = s_lp[act], s_sc[act], z_lp[act], z_sc[act]
         # residuals
-        Rtz = np.einsum("qks,qk->qs", Ra, zs[:, 1:])
+        Rtz = _mtv(Ra, zs[:, 1:])
         r_x = ca - zl - Rtz + ya[:, None]
         r_y = xa.sum(axis=1) - 1.0
-        Rx = np.einsum("qks,qs->qk", Ra, xa)
+        Rx = _mv(Ra, xa)
         rz_lp = sl - xa
         rz_sc = np.concatenate([(ss[:, 0] - 1.0)[:, None], ss[:, 1:] - Rx - ah], axis=1)
         gap = np.einsum("qs,qs->q", sl, zl) + np.einsum("qi,qi->q", ss, zs)
@@ -404,17 +417,21 @@ def _socp_ipm_impl(
         beta, v = _soc_scaling(ss, zs)
         lam_lp = np.sqrt(sl * zl)
         lam_sc = _w_apply(beta, v, zs)
-        Rv = np.einsum("qks,qk->qs", Ra, v[:, 1:])
+        Rv = _mtv(Ra, v[:, 1:])
         cv = 4.0 * (np.einsum("qi,qi->q", v, v) + 1.0)
-        H = RtR[act] + cv[:, None, None] * Rv[:, :, None] * Rv[:, None, :]
-        H /= (beta * beta)[:, None, None]
-        H[:, eye] += zl / sl
-        H[:, eye] += 1e-13 * (1.0 + np.abs(H[:, eye]).max(axis=1))[:, None]
+        H = RtR[act]
+        Rv *= np.sqrt(cv)[:, None]
+        H += Rv[:, :, None] * Rv[:, None, :]
+        H *= (1.0 / (beta * beta))[:, None, None]
+        Hd = H.reshape(len(act), -1)[:, :: s + 1]  # view of the diagonals
+        Hd += zl / sl
+        Hd += 1e-13 * (1.0 + np.abs(Hd).max(axis=1))[:, None]
+        sysh = _SPDSystem(H)  # one factor for the predictor and the corrector
 
         def _solve(
             d_lp,
             d_sc,
-            H=H,
+            sysh=sysh,
             beta=beta,
             v=v,
             lam_lp=lam_lp,
@@ -433,13 +450,12 @@ def _socp_ipm_impl(
             # (WᵀW)⁻¹ t
             u_lp = (zl / sl) * t_lp
             u_sc = _winv_apply(beta, v, _winv_apply(beta, v, t_sc))
-            rhs = -r_x + u_lp + np.einsum("qks,qk->qs", Ra, u_sc[:, 1:])
-            sol = _batched_solve(H, np.stack([rhs, np.ones_like(rhs)], axis=2))
-            X, Y = sol[:, :, 0], sol[:, :, 1]
+            rhs = -r_x + u_lp + _mtv(Ra, u_sc[:, 1:])
+            X, Y = sysh.solve(rhs)
             dy = (X.sum(axis=1) + r_y) / Y.sum(axis=1)
             dx = X - dy[:, None] * Y
             # G dx = (−dx, (0, −R dx))
-            Rdx = np.einsum("qks,qs->qk", Ra, dx)
+            Rdx = _mv(Ra, dx)
             Gdx_sc = np.concatenate([np.zeros((len(dx), 1)), -Rdx], axis=1)
             dz_lp = (zl / sl) * (-dx + t_lp)
             dz_sc = _winv_apply(beta, v, _winv_apply(beta, v, Gdx_sc + t_sc))
@@ -482,6 +498,74 @@ def _socp_ipm_impl(
     _STATS["ipm_iters"] += _it + 1
     _STATS["ipm_calls"] += 1
     return bx, bz, best
+
+
+def _spd_factor(A: np.ndarray) -> list[np.ndarray]:
+    """Cholesky factors of a stack of symmetric positive definite matrices (``A`` is overwritten).
+
+    One LAPACK ``potrf`` per member: the factor is reused for the predictor, the
+    corrector and the simplex direction, at a third of the flops of the two LU
+    factorisations that ``numpy.linalg.solve`` would do.  The Newton matrices of
+    the interior-point methods are SPD in exact arithmetic; a member that
+    round-off leaves indefinite is factored with a growing diagonal shift (an
+    inexact Newton direction, which the next iteration's residuals correct),
+    and one that is not finite by the absolute values of its diagonal.
+    """
+    out = []
+    idx = np.arange(A.shape[-1])
+    finite = np.isfinite(A).all(axis=(1, 2))
+    for Ai, ok in zip(A, finite, strict=True):
+        if not ok:
+            d = np.abs(np.diag(Ai))
+            out.append(np.diag(np.sqrt(np.where(np.isfinite(d), np.maximum(d, 1e-300), 1.0))))
+            continue
+        d = np.diag(Ai).copy()
+        c, info = _potrf(Ai.T, lower=1, clean=0, overwrite_a=1)  # symmetric: no copy
+        if info != 0:
+            # the strict upper triangle (of the Fortran view) still holds the matrix
+            up = np.triu(c, 1)
+            orig = up + up.T
+            orig[idx, idx] = d
+            shift = 1e-12 * (1.0 + float(np.abs(np.diag(orig)).max(initial=0.0)))
+            for _ in range(8):
+                trial = orig.copy(order="F")
+                trial[idx, idx] += shift
+                c, info = _potrf(trial, lower=1, clean=0, overwrite_a=1)
+                if info == 0:
+                    break
+                shift *= 100.0
+            if info != 0:
+                c = np.diag(np.sqrt(np.maximum(np.abs(np.diag(orig)), 1e-300)))
+        out.append(c)
+    return out
+
+
+def _spd_solve(L: list[np.ndarray], B: np.ndarray) -> np.ndarray:
+    """Solve ``A_i X_i = B_i`` with the factors from :func:`_spd_factor` (LAPACK ``potrs``)."""
+    X = np.empty(B.shape)
+    for i, c in enumerate(L):
+        X[i] = _potrs(c, B[i], lower=1)[0]
+    return X
+
+
+class _SPDSystem:
+    """A factored stack of SPD Newton matrices ``A`` (overwritten) and ``A⁻¹1``.
+
+    Both interior-point methods eliminate the simplex constraint ``Σ w = 1``
+    with ``A⁻¹1``; it is solved together with the first right-hand side.
+    """
+
+    def __init__(self, A: np.ndarray) -> None:
+        self.L = _spd_factor(A)
+        self.ones: np.ndarray | None = None
+
+    def solve(self, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(A⁻¹ rhs, A⁻¹ 1)`` for ``rhs`` of shape (q, s)."""
+        if self.ones is None:
+            sol = _spd_solve(self.L, np.stack([rhs, np.ones_like(rhs)], axis=2))
+            self.ones = sol[:, :, 1]
+            return sol[:, :, 0], self.ones
+        return _spd_solve(self.L, rhs[:, :, None])[:, :, 0], self.ones
 
 
 def _batched_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
