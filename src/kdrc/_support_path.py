@@ -46,6 +46,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 from threadpoolctl import threadpool_limits
 
 from ._mmd_support import (
@@ -62,6 +63,7 @@ __all__ = ["PathSolution", "SupportPath"]
 #: Entries below this are flushed to zero before dense solves (avoids subnormal arithmetic).
 _TINY = 1e-30
 #: Anchors are solved to this fraction of ``tol``; the rest is left to the interpolation.
+_DAMP = 1e-4  # relative damping of the affine-scaled correction's system
 _ANCHOR_TOL = 0.25
 
 
@@ -539,26 +541,31 @@ class SupportPath:
             shrink = np.minimum(tgt / np.where(en > 0, en, 1.0), 1.0) - 1.0
             deltas = (tgt[:, None] * dirs - et, shrink[:, None] * et)
             # affine scaling by w_t: K(t) = M diag(w_t) Mᵀ = (1 − t) K_A + t K_B, damped
-            # (a correction the atoms can only make with huge weights is not wanted)
+            # (a correction the atoms can only make with huge weights is not wanted).
+            # One generalised eigendecomposition of the damped pencil per interval,
+            # VᵀK_A'V = I and VᵀK_B'V = Λ, gives K(t)⁻¹ = V ((1 − t) I + tΛ)⁻¹ Vᵀ at every t.
             M = np.vstack([FS.T, np.ones((1, S.size))])  # (r + 1, s)
             KA = (M * wa[None, :]) @ M.T
             KB = (M * wb[None, :]) @ M.T
-            Kt = (1.0 - t)[:, None, None] * KA[None] + t[:, None, None] * KB[None]
-            Kt[np.abs(Kt) < _TINY] = 0.0  # subnormal products would slow the solve 50-fold
+            KA[np.abs(KA) < _TINY] = 0.0  # subnormal products would slow the solve 50-fold
+            KB[np.abs(KB) < _TINY] = 0.0
             scale = max(float(np.trace(KA) + np.trace(KB)) / (2 * (r + 1)), 1e-300)
             diag = np.arange(r + 1)
+            KA[diag, diag] += _DAMP * scale
+            KB[diag, diag] += _DAMP * scale
             best = np.full(mem.size, np.inf)
             rhs = np.stack(
                 [np.concatenate([d, np.zeros((mem.size, 1))], axis=1) for d in deltas], axis=2
             )  # (n, r + 1, 2)
-            rhs[np.abs(rhs) < _TINY] = 0.0
-            for damp in (1e-8, 1e-4):
-                Kd = Kt.copy()
-                Kd[:, diag, diag] += damp * scale
-                try:
-                    Y = np.linalg.solve(Kd, rhs)
-                except np.linalg.LinAlgError:
-                    continue
+            try:
+                lam, V = scipy.linalg.eigh(KB, KA, check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
+                lam = None
+            if lam is not None:
+                n1, nc = rhs.shape[1], rhs.shape[2]
+                Z = (V.T @ rhs.transpose(1, 0, 2).reshape(n1, -1)).reshape(n1, -1, nc)
+                Z /= ((1.0 - t)[None, :] + lam[:, None] * t[None, :])[:, :, None]
+                Y = (V @ Z.reshape(n1, -1)).reshape(n1, -1, nc).transpose(1, 0, 2)
                 for c in range(rhs.shape[2]):
                     dw = wt * (Y[:, :, c] @ M)  # (n, s)
                     ratio = np.where(dw < 0, wt / np.where(dw < 0, -dw, 1.0), np.inf)
