@@ -132,6 +132,48 @@ def test_support_reports_both_bounds_of_each_step_when_asked(cme, tmp_path):
     assert "bellman_bounds" not in plain.metadata
 
 
+@pytest.mark.parametrize("kind", ["safety", "cost"])
+def test_support_value_bounds_bracket_the_exact_robust_value(cme, kind):
+    """The DP-level bracket: values <= exact robust value <= value_bounds (safety; the
+    reverse for cost), against the per-query solver at tol 1e-8 (whose own values are
+    within 4e-8 of the exact value over 4 stages). At tol 1e-3 the bracket is not
+    trivially tight, and it widens backwards by at most one step's gap per stage."""
+    from kdrc.problems import CostProblem
+
+    if kind == "safety":
+        problem = SafetyProblem(horizon=4, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
+    else:
+        problem = CostProblem(
+            horizon=4,
+            actions=[[0.0], [1.0]],
+            stage_cost=lambda x, a: (x[:, 0] - 20.5) ** 2 + 0.1 * a[:, 0],
+        )
+    radii = (0.1,)
+    res = solve(problem, cme, MMDSupport(radii, tol=1e-3, report_bounds=True), points=GRID)
+    ref = solve(problem, cme, MMDSupport(radii, tol=1e-8, solver="exact"), points=GRID)
+    vb = res.metadata["value_bounds"]
+    other = np.asarray(vb["values"])
+    sup_gap = np.asarray(vb["sup_gap"])
+    assert other.shape == res.values.shape and sup_gap.shape == (1, 5)
+    scale = 1.0 if kind == "safety" else float(np.abs(ref.values).max())
+    slack = 1e-7 * scale
+    if kind == "safety":
+        assert vb["side"] == "upper"
+        assert np.all(res.values <= ref.values + slack)
+        assert np.all(ref.values <= other + slack)
+    else:
+        assert vb["side"] == "lower"
+        assert np.all(res.values >= ref.values - slack)
+        assert np.all(ref.values >= other - slack)
+    width = np.abs(other - res.values)
+    assert width.max() > 0  # a real bracket at this tolerance
+    assert np.all(np.diff(sup_gap[0]) <= 1e-12)  # sup_gap grows backwards in time
+    assert sup_gap[0, -1] == 0.0
+    # each step adds at most tol x the range of that step's values (as a bound)
+    # (plus as much again where a tie within that gap went to the nominal best action)
+    assert sup_gap[0, 0] <= 2 * 4 * 1e-3 * float(np.ptp(res.sample_values)) + 1e-12
+
+
 def test_support_solver_name_and_report_flag_are_checked():
     with pytest.raises(InputError, match="solver must be 'path' or 'exact'"):
         MMDSupport(RADII, solver="fast")

@@ -407,10 +407,16 @@ def solve(
     pol = np.empty((N, G, R), dtype=np.int64)  # kept at the output points only
     V[N] = terminal_values(problem, Q, terms_all)[:, None]
     # sets that keep both bounds (mmd-support with report_bounds): the other side of each step
-    other_side = None
+    # and of the DP value itself: exact value <= other side of the backup + the largest
+    # gap carried from the next stage, on the rows the next backup integrates over
+    other_side = value_other = sup_gap = None
+    cost = isinstance(problem, CostProblem)
     if getattr(getattr(bound, "spec", None), "report_bounds", False):
         other_side = np.empty((N + 1, G, R))
         other_side[N] = V[N, m : m + G]
+        value_other = other_side.copy()
+        sup_gap = np.zeros((N + 1, R))
+        support_rows = slice(m + G, n) if extra is not None else slice(0, m)
     # Robust decisions that tie (e.g. every bound 0) are broken by the nominal Q-value.
     track = not isinstance(ambiguity, Nominal)
     Vn = np.empty((N + 1, n)) if track else None
@@ -418,6 +424,7 @@ def solve(
         Vn[N] = V[N, :, 0]
     for k in range(N - 1, -1, -1):
         v_next = V[k + 1, :m]
+        rows_other = None if other_side is None else np.empty((n, R))
         for sl in blocks:
             gram = cache if cache is not None else cme.query_gram(Q[sl])
             ev = None if extra is None else V[k + 1, m + G :]
@@ -430,9 +437,16 @@ def solve(
             )
             lo, hi = min(max(sl.start, m), m + G), min(max(sl.stop, m), m + G)
             pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
-            if other_side is not None and hi > lo:
-                o = _other_side(problem, bound.last_other, terms)
+            if other_side is not None:
+                W_other = bound.last_other
+                o = _other_side(problem, W_other, terms)
                 other_side[k, lo - m : hi - m] = o[lo - sl.start : hi - sl.start]
+                carried = (-1.0 if cost else 1.0) * sup_gap[k + 1]
+                rows_other[sl] = _other_side(problem, W_other + carried[None, None, :], terms)
+        if other_side is not None:
+            value_other[k] = rows_other[m : m + G]
+            diff = rows_other[support_rows] - V[k, support_rows]
+            sup_gap[k] = np.maximum((-diff if cost else diff).max(axis=0, initial=0.0), 0.0)
         if progress is not None:
             progress(N - k, N)
     return DPResult(
@@ -461,7 +475,16 @@ def solve(
                         "note": "other side of each stage's Bellman backup of the stored "
                         "next-stage values at the output points, (R, N+1, G); minus "
                         "result.values it is that step's certified gap",
-                    }
+                    },
+                    "value_bounds": {
+                        "side": "lower" if cost else "upper",
+                        "values": np.round(value_other.transpose(2, 0, 1), 12).tolist(),
+                        "sup_gap": np.round(sup_gap.T, 12).tolist(),
+                        "note": "other side of the exact robust value (the inner problems "
+                        "solved exactly) at the output points, (R, N+1, G): result.values "
+                        "and these bracket it. sup_gap (R, N+1): the largest such gap on "
+                        "the support each stage's values are integrated over",
+                    },
                 }
                 if other_side is not None
                 else {}
