@@ -18,6 +18,7 @@ certified lower bounds), and their distance is printed.
 
 Run:  .venv/bin/python benchmarks/bench_mmd_support.py [--samples 7000] [--eps 0.05]
       [--tol 1e-4] [--threads 2] [--baseline-queries 32] [--baseline-stages 3]
+      [--report-bounds]
 """
 
 from __future__ import annotations
@@ -48,6 +49,11 @@ def main() -> None:
     p.add_argument("--horizon", type=int, default=None, help="override the 18 stages")
     p.add_argument("--baseline-queries", type=int, default=32)
     p.add_argument("--baseline-stages", type=int, default=3)
+    p.add_argument(
+        "--report-bounds",
+        action="store_true",
+        help="also print the DP-level bracket of the value (MMDSupport.report_bounds)",
+    )
     args = p.parse_args()
 
     calls: list[dict] = []
@@ -63,6 +69,8 @@ def main() -> None:
 
     with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
         amb_doc = {"type": "mmd-support", "radii": [args.eps], "tol": args.tol}
+        if args.report_bounds:
+            amb_doc["report_bounds"] = True
         if args.rank_tol is not None:
             amb_doc["rank_tol"] = args.rank_tol
         changes = {"ambiguity": lambda _: amb_doc}
@@ -129,6 +137,13 @@ def main() -> None:
     )
     print(f"value at x = 20.5      {float(np.interp(20.5, points[:, 0], res.values[0, 0])):.4f}")
     print(f"diagnostics            {res.metadata.get('ambiguity_diagnostics')}")
+    if args.report_bounds:
+        vb = res.metadata["value_bounds"]
+        width = np.asarray(vb["values"])[0, 0] - res.values[0, 0]
+        print(
+            f"value bracket, stage 0 {width.max():8.1e} at most over the points "
+            f"(mean {width.mean():.1e}); carried sup gap {vb['sup_gap'][0][0]:.1e}"
+        )
 
 
 if __name__ == "__main__":
