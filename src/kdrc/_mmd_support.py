@@ -40,8 +40,8 @@ far minimisers of ``v``.  Each query is solved by column generation:
    ``‖R w + Qᵀa‖ <= sqrt(ε² − ‖a_⊥‖²)``.  It is solved by a batched
    primal-dual interior-point method for the nonnegative orthant × one
    second-order cone (Mehrotra predictor-corrector, Nesterov-Todd scaling;
-   per iteration and query one ``s × s`` SPD system, factored once by a
-   batched Cholesky for both the predictor and the corrector);
+   per iteration and query one ``s × s`` SPD system, whose Cholesky factor
+   serves both the predictor and the corrector);
 2. its cone multiplier gives the dual point ``g`` (plus the optimal multiple of
    ``a_⊥``); one matrix product ``F g`` over all support points evaluates the
    exact certificate ``D(g)`` and the reduced costs ``v_j + F_j g``;
@@ -167,8 +167,8 @@ def _simplex_lsq(
     ``s × s`` Cholesky factor of ``2 G Gᵀ + diag(z/w)``, used by both steps.
     Components of the gradient along ``1`` are absorbed by the multiplier of
     ``Σ w = 1`` (they would otherwise swamp the Newton matrix when ``u0`` lies
-    off the affine hull of the columns).  Each query stops at ``tol`` or when it stalls; the best
-    iterate is returned.  ``G`` is (q, s, r), ``u0`` (q, r), scaled by the
+    off the affine hull of the columns).  Each query stops at ``tol`` or when
+    it stalls; the best iterate is returned.  ``G`` is (q, s, r), ``u0`` (q, r), scaled by the
     caller so that the objective at the uniform weights is about one.
     """
     q, s, _ = G.shape
@@ -343,8 +343,7 @@ def _socp_ipm_impl(
     handled exactly by the step to the boundary, so the curvature of the ball
     never derails the iteration.  Per iteration and query one ``s × s`` system
     ``diag(z/w) + Rᵀ W⁻² R`` (a Gram matrix plus a rank-one term) is factored
-    once, all queries stacked in one batched Cholesky, and serves both the
-    predictor and the corrector.  ``w0`` should be
+    once (:class:`_SPDSystem`) and serves both the predictor and the corrector.  ``w0`` should be
     strictly feasible (otherwise the cone slack starts lifted into the interior
     and the ball residual is driven to zero on the way); each query stops at
     ``tol`` (residuals and complementarity) or when it stalls, and its best

@@ -63,8 +63,9 @@ __all__ = ["PathSolution", "SupportPath"]
 #: Entries below this are flushed to zero before dense solves (avoids subnormal arithmetic).
 _TINY = 1e-30
 #: Anchors are solved to this fraction of ``tol``; the rest is left to the interpolation.
-_DAMP = 1e-4  # relative damping of the affine-scaled correction's system
 _ANCHOR_TOL = 0.25
+#: Relative damping of the corrected points' affine-scaled systems.
+_DAMP = 1e-4
 
 
 @dataclass
@@ -495,9 +496,10 @@ class SupportPath:
         little; ``M = [F_Sᵀ; 1ᵀ]`` keeps the total mass) that moves the
         embedding's residual either onto ``ρ`` times the anchors' interpolated
         residual direction or radially onto the ball.  ``M diag(w_t) Mᵀ`` is
-        ``(1 − t) K_A + t K_B`` from two per-interval products, solved with two
-        dampings (a correction the atoms could only make with huge weights is
-        not wanted); each step is cut back to keep ``w >= 0`` and, if that
+        ``(1 − t) K_A + t K_B`` from two per-interval products; it is damped (a
+        correction the atoms could only make with huge weights is not wanted)
+        and solved at every ``t`` from one generalised eigendecomposition of
+        the pencil per interval; each step is cut back to keep ``w >= 0`` and, if that
         leaves it outside the ball, mixed with the projection.  The best
         feasible value is returned (``inf`` where none is found).
         """
@@ -557,6 +559,7 @@ class SupportPath:
             rhs = np.stack(
                 [np.concatenate([d, np.zeros((mem.size, 1))], axis=1) for d in deltas], axis=2
             )  # (n, r + 1, 2)
+            rhs[np.abs(rhs) < _TINY] = 0.0
             try:
                 lam, V = scipy.linalg.eigh(KB, KA, check_finite=False)
             except (np.linalg.LinAlgError, ValueError):
