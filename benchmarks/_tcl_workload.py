@@ -11,9 +11,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from kdrc.cli import TCL_SAFE, _tcl_methods
+from kdrc.cli import _tcl_methods, _tcl_transitions
 from kdrc.config import parse_config
-from kdrc.systems import TCL, sample_transitions
+from kdrc.systems import TCL
 
 
 def tcl_workload(samples: int, seed: int, method: str, base_dir: Path, **changes):
@@ -22,15 +22,7 @@ def tcl_workload(samples: int, seed: int, method: str, base_dir: Path, **changes
     ``changes`` replace whole sections of the method's document (``ambiguity=``,
     ``embedding=``, ``problem=``), each given as a function of the old section.
     """
-    tr = sample_transitions(
-        TCL(),
-        samples,
-        lower=[TCL_SAFE[0]],
-        upper=[TCL_SAFE[1]],
-        seed=seed,
-        state_names=("temp",),
-        action_names=("on",),
-    )
+    tr = _tcl_transitions(TCL(), samples, seed)
     _, doc = _tcl_methods("tcl.csv")[method]
     for section, change in changes.items():
         doc = {**doc, section: change(doc.get(section, {}))}

@@ -1251,6 +1251,21 @@ TCL_MOMENT = (0.1, 1.5)  # (b, c) of the paper's moment-set comparison
 TCL_REFERENCE = {"moment": "tab:red"}
 
 
+def _tcl_transitions(system, samples: int, seed: int):
+    """The transitions of ``kdrc reproduce tcl``: states uniform on the safe set."""
+    from .systems import sample_transitions
+
+    return sample_transitions(
+        system,
+        samples,
+        lower=[TCL_SAFE[0]],
+        upper=[TCL_SAFE[1]],
+        seed=seed,
+        state_names=("temp",),
+        action_names=("on",),
+    )
+
+
 def _tcl_methods(data_file: str) -> dict[str, tuple[str, dict]]:
     """Problem files (as dicts) of the methods compared: name -> (title, document)."""
     base = {
@@ -1345,7 +1360,7 @@ def reproduce_tcl(
     from .io import atomic_write_text, file_sha256, write_table_csv, write_transitions_csv
     from .plots import plot_reproduce, save_figure
     from .results import Staging, _dumps, save_result
-    from .systems import TCL, sample_transitions
+    from .systems import TCL
 
     rep = reporter or _Reporter(quiet=True)
     t0 = time.perf_counter()
@@ -1353,15 +1368,7 @@ def reproduce_tcl(
     staging = Staging(out, force)
     with staging as tmp:
         with rep.step(f"sampling {samples} transitions"):
-            tr = sample_transitions(
-                system,
-                samples,
-                lower=[TCL_SAFE[0]],
-                upper=[TCL_SAFE[1]],
-                seed=seed,
-                state_names=("temp",),
-                action_names=("on",),
-            )
+            tr = _tcl_transitions(system, samples, seed)
             write_transitions_csv(tr, tmp / "tcl.csv")
         results: dict[str, Any] = {}
         titles: dict[str, str] = {}
