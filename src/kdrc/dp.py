@@ -439,8 +439,8 @@ def solve(
             pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
             if other_side is not None:
                 W_other = bound.last_other
-                o = _other_side(problem, W_other, terms)
-                other_side[k, lo - m : hi - m] = o[lo - sl.start : hi - sl.start]
+                pts = slice(lo - sl.start, hi - sl.start)
+                other_side[k, lo - m : hi - m] = _other_side(problem, W_other[pts], terms.rows(pts))
                 carried = (-1.0 if cost else 1.0) * sup_gap[k + 1]
                 rows_other[sl] = _other_side(problem, W_other + carried[None, None, :], terms)
         if other_side is not None:
@@ -470,7 +470,7 @@ def solve(
             **(
                 {
                     "bellman_bounds": {
-                        "side": "lower" if isinstance(problem, CostProblem) else "upper",
+                        "side": "lower" if cost else "upper",
                         "values": np.round(other_side.transpose(2, 0, 1), 12).tolist(),
                         "note": "other side of each stage's Bellman backup of the stored "
                         "next-stage values at the output points, (R, N+1, G); minus "
