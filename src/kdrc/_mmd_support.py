@@ -513,10 +513,14 @@ def _spd_factor(A: np.ndarray) -> list[np.ndarray]:
     out = []
     idx = np.arange(A.shape[-1])
     finite = np.isfinite(A).all(axis=(1, 2))
+
+    def by_diagonal(d):
+        d = np.abs(d)
+        return np.diag(np.sqrt(np.where(np.isfinite(d), np.maximum(d, 1e-300), 1.0)))
+
     for Ai, ok in zip(A, finite, strict=True):
         if not ok:
-            d = np.abs(np.diag(Ai))
-            out.append(np.diag(np.sqrt(np.where(np.isfinite(d), np.maximum(d, 1e-300), 1.0))))
+            out.append(by_diagonal(np.diag(Ai)))
             continue
         d = np.diag(Ai).copy()
         c, info = _potrf(Ai.T, lower=1, clean=0, overwrite_a=1)  # symmetric: no copy
@@ -534,7 +538,7 @@ def _spd_factor(A: np.ndarray) -> list[np.ndarray]:
                     break
                 shift *= 100.0
             if info != 0:
-                c = np.diag(np.sqrt(np.maximum(np.abs(np.diag(orig)), 1e-300)))
+                c = by_diagonal(d)
         out.append(c)
     return out
 
