@@ -186,9 +186,7 @@ def socks_rows(venv: Path, m: int, threads: int) -> list[str]:
         f"   kdrc (defaults; SOCKS given the same γ = {gamma:.3g} and λ)  {t_ours:6.2f} s  "
         f"MAE in S {e_ours:.4f}   (kdrc solves 3 radii, SOCKS 1)"
     )
-    out.append(
-        f"   SOCKS{' ' * 45}{t_socks:6.2f} s  MAE in S {e_socks:.4f}"
-    )
+    out.append(f"   SOCKS{' ' * 45}{t_socks:6.2f} s  MAE in S {e_socks:.4f}")
     out.append(f"   time ratio SOCKS/kdrc = {t_socks / t_ours:.1f}x")
     return out
 
