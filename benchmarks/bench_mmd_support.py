@@ -16,9 +16,14 @@ Accuracy: on the same queries the exact solver at a tight tolerance (1e-7) gives
 reference bounds; the path solver's values must not exceed them (they are
 certified lower bounds), and their distance is printed.
 
+``--workers`` is ``MMDSupport.workers`` (default "auto": here one process per
+action).  ``--compare-serial`` also runs the DP with ``workers = 1`` (every path
+in this process) in the same run, after the parallel one, and prints the ratio
+and whether the values are identical.
+
 Run:  .venv/bin/python benchmarks/bench_mmd_support.py [--samples 7000] [--eps 0.05]
       [--tol 1e-4] [--threads 2] [--baseline-queries 32] [--baseline-stages 3]
-      [--report-bounds]
+      [--report-bounds] [--workers auto] [--compare-serial]
 """
 
 from __future__ import annotations
@@ -26,12 +31,13 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-import kdrc._support_path as path_module
+import kdrc.ambiguity as amb_module
 from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
 from kdrc.ambiguity import MMDSupport
 from kdrc.cli import TCL_SAFE
@@ -54,21 +60,49 @@ def main() -> None:
         action="store_true",
         help="also print the DP-level bracket of the value (MMDSupport.report_bounds)",
     )
+    p.add_argument("--workers", default="auto", help="MMDSupport.workers ('auto' or an integer)")
+    p.add_argument(
+        "--compare-serial",
+        action="store_true",
+        help="also run the DP with workers = 1 in the same run and print the ratio",
+    )
     args = p.parse_args()
+    workers = args.workers if args.workers == "auto" else int(args.workers)
 
+    # every path call (its values and solution) and the wall time of each stage's worst cases
     calls: list[dict] = []
-    original = path_module.SupportPath.solve
+    stage_seconds: list[float] = []
+    handle = amb_module._PathHandle
+    bound_cls = amb_module._BoundMMDSupport
+    originals = (handle.submit, handle.result, bound_cls._path_worst_case)
 
-    def observed(self, v, eps, **kw):
-        t0 = time.perf_counter()
-        sol = original(self, v, eps, **kw)
-        calls.append(
-            dict(seconds=time.perf_counter() - t0, v=np.array(v), n=sol.values.size, sol=sol)
-        )
+    def submit(self, v, eps, **kw):
+        calls.append(dict(v=np.array(v)))
+        return originals[0](self, v, eps, **kw)
+
+    def result(self):
+        sol = originals[1](self)
+        pending = next(c for c in calls if "sol" not in c)
+        pending.update(n=sol.values.size, sol=sol)
         return sol
 
+    def path_worst_case(self, *a, **kw):
+        t0 = time.perf_counter()
+        originals[2](self, *a, **kw)
+        stage_seconds.append(time.perf_counter() - t0)
+
+    def observe(on: bool) -> None:
+        handle.submit, handle.result, bound_cls._path_worst_case = (
+            (submit, result, path_worst_case) if on else originals
+        )
+
     with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
-        amb_doc = {"type": "mmd-support", "radii": [args.eps], "tol": args.tol}
+        amb_doc = {
+            "type": "mmd-support",
+            "radii": [args.eps],
+            "tol": args.tol,
+            "workers": workers,
+        }
         if args.report_bounds:
             amb_doc["report_bounds"] = True
         if args.rank_tol is not None:
@@ -79,15 +113,15 @@ def main() -> None:
         problem, amb, points, cme, fit_s = tcl_workload(
             args.samples, args.seed, "defaults", Path(tmp), **changes
         )
-        path_module.SupportPath.solve = observed
+        observe(True)
         try:
             t0 = time.perf_counter()
             res = solve(problem, cme, amb, points=points)
             dp_s = time.perf_counter() - t0
         finally:
-            path_module.SupportPath.solve = original
+            observe(False)
         n_q = sum(c["n"] for c in calls)
-        wc_s = sum(c["seconds"] for c in calls)
+        wc_s = sum(stage_seconds)
         exact_solves = sum(c["sol"].exact_solves for c in calls)
         max_gap = max(float(c["sol"].gap.max()) for c in calls)
 
@@ -102,7 +136,11 @@ def main() -> None:
         base_s, base_n, worst_excess, worst_below = 0.0, 0, -np.inf, 0.0
         for k in stages:
             v = calls[k * len(acts)]["v"]
-            kw = {} if args.rank_tol is None else {"rank_tol": args.rank_tol}
+            kw = (
+                {"workers": 1}
+                if args.rank_tol is None
+                else {"rank_tol": args.rank_tol, "workers": 1}
+            )
             old = MMDSupport(radii=(args.eps,), tol=args.tol, solver="exact", **kw).bind(cme)
             t0 = time.perf_counter()
             old.worst_case(v[:, None], gram, acts, "inf")
@@ -115,13 +153,26 @@ def main() -> None:
             worst_excess = max(worst_excess, float(np.max(new_w - ref_w)))
             worst_below = max(worst_below, float(np.max(ref_w - new_w)))
         base_per_q = base_s / base_n
+        if args.compare_serial:
+            t0 = time.perf_counter()
+            serial = solve(problem, cme, replace(amb, workers=1), points=points)
+            serial_s = time.perf_counter() - t0
 
     print(
         f"TCL mmd-support eps = {args.eps:g}, tol = {args.tol:g}, m = {args.samples}, "
         f"{problem.horizon} stages, {len(points)} output points, BLAS threads = {args.threads}"
     )
     print(f"fit (apart)            {fit_s:8.2f} s")
-    print(f"DP (kdrc.dp.solve)     {dp_s:8.2f} s  (worst cases {wc_s:.2f} s in {len(calls)} calls)")
+    print(
+        f"DP (kdrc.dp.solve)     {dp_s:8.2f} s  (worst cases {wc_s:.2f} s in {len(calls)} calls, "
+        f"workers = {workers})"
+    )
+    if args.compare_serial:
+        diff = float(np.abs(serial.values - res.values).max())
+        print(
+            f"DP with workers = 1    {serial_s:8.2f} s  (same run, after; ratio "
+            f"{serial_s / dp_s:.2f} x; values differ by at most {diff:.1e})"
+        )
     print(
         f"worst cases            {n_q:8d}  ({wc_s / n_q * 1e3:.3f} ms each; "
         f"{exact_solves} solved exactly as anchors, {exact_solves / n_q:.1%})"

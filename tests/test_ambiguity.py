@@ -179,3 +179,43 @@ def test_support_solver_name_and_report_flag_are_checked():
         MMDSupport(RADII, solver="fast")
     with pytest.raises(InputError, match="report_bounds must be true or false"):
         MMDSupport(RADII, report_bounds="yes")
+
+
+def test_support_paths_in_worker_processes_give_the_in_process_values(cme, monkeypatch):
+    """Each action's path in its own process: the same calls on the same arrays, so the same
+    values (only BLAS threading could change round-off, and these arrays are small)."""
+    import kdrc.ambiguity as amb
+
+    problem = SafetyProblem(horizon=3, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
+    serial = solve(problem, cme, MMDSupport(RADII, tol=1e-5, workers=1), points=GRID)
+    monkeypatch.setattr(amb, "PARALLEL_MIN_SIZE", 1)  # "auto" takes processes even here
+    monkeypatch.setattr(amb, "usable_cpus", lambda: 2)
+    started = []
+    real = amb.PathWorkers
+
+    def counted(n, *a, **kw):
+        started.append(n)
+        return real(n, *a, **kw)
+
+    monkeypatch.setattr(amb, "PathWorkers", counted)
+    par = solve(problem, cme, MMDSupport(RADII, tol=1e-5), points=GRID)
+    assert started == [2]
+    np.testing.assert_allclose(par.values, serial.values, rtol=0, atol=1e-12)
+    assert par.metadata["ambiguity_diagnostics"] == serial.metadata["ambiguity_diagnostics"]
+    assert par.bound._processes == {}  # stopped when the solve ended
+    x = GRID[:3] + 0.01
+    for a, b in zip(par.evaluate(x), serial.evaluate(x), strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    assert started == [2, 2] and par.bound._processes == {}
+
+
+def test_support_workers_auto_stays_in_process_for_small_paths(cme):
+    bound = MMDSupport(RADII).bind(cme)
+    assert bound._pool(2, cme.m) is None  # 120 × 120 entries: not worth a process
+    assert MMDSupport(RADII, workers=4).bind(cme)._pool(1, cme.m) is None  # one action
+
+
+@pytest.mark.parametrize("workers", [0, -2, 1.5, True, "many"])
+def test_support_workers_are_checked(workers):
+    with pytest.raises(InputError, match="workers must be 'auto' or an integer >= 1"):
+        MMDSupport(RADII, workers=workers)

@@ -15,6 +15,7 @@ probability) or ``"sup"`` (cost: the adversary raises the cost).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -22,6 +23,7 @@ import numpy as np
 
 from ._mmd_support import support_worst_case
 from ._moment import MomentWarmStart, moment_worst_case
+from ._path_workers import PathWorkers, usable_cpus
 from ._support_path import SupportPath
 from ._validation import nonnegative, positive
 from .calibration import bootstrap_radius, check_confidence
@@ -241,6 +243,14 @@ class MMDSupport:
         with every inner problem solved exactly, lies between ``result.values``
         and these values.  They carry the largest gap on the support from stage
         to stage (the backup is nonexpansive), so they are conservative.
+    workers : int or "auto"
+        Processes that solve the actions' paths side by side (``solver =
+        "path"``); each action's path stays in one process from stage to
+        stage, so the values do not depend on it.  ``"auto"`` (default): one
+        per action up to the usable CPUs when a path has at least
+        ``PARALLEL_MIN_SIZE`` (queries × support points) entries, else 1 (in
+        this process).  The processes are plain Python subprocesses
+        (:mod:`kdrc._path_workers`), stopped when the solve ends.
     """
 
     radii: tuple[float, ...] | str = (0.0, 0.01, 0.05)
@@ -253,6 +263,7 @@ class MMDSupport:
     block: int = 1024
     solver: str = "path"
     report_bounds: bool = False
+    workers: int | str = "auto"
     name: str = field(default="mmd-support", init=False)
 
     def __post_init__(self) -> None:
@@ -272,6 +283,11 @@ class MMDSupport:
             )
         if self.solver not in ("path", "exact"):
             raise InputError(f"mmd-support: solver must be 'path' or 'exact', got {self.solver!r}")
+        w = self.workers
+        if w != "auto" and (
+            isinstance(w, bool) or not isinstance(w, int | np.integer) or int(w) < 1
+        ):
+            raise InputError(f"mmd-support: workers must be 'auto' or an integer >= 1, got {w!r}")
 
     def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundMMDSupport:
         d = cme.transitions_.state_dim
@@ -305,6 +321,7 @@ class _BoundMMDSupport:
     calibration: object = None
     diagnostics: dict = field(default_factory=lambda: {"max_gap": 0.0, "restored": 0, "solved": 0})
     _warm: dict = field(default_factory=dict)  # per-gram state for grams without a cache
+    _processes: dict = field(default_factory=dict)  # "pool": the path solver's PathWorkers
 
     #: bellman_step passes ``needed`` (the rows whose values the DP keeps)
     skips_rows = True
@@ -377,22 +394,58 @@ class _BoundMMDSupport:
 
     def _path_worst_case(self, Vs, gram, acts, sense, rows, out, other) -> None:
         states = getattr(gram, "states", None)
-        for j in range(acts.shape[0]):
-            store = _per_gram(self, gram)
+        M = acts.shape[0]
+        pool = self._pool(M, rows.size)
+        store = _per_gram(self, gram)
+        entries = []
+        for j in range(M):
             entry = store.get(("path", j))
-            if entry is None or entry[0] is not gram or not np.array_equal(entry[1], rows):
+            if (
+                entry is None
+                or entry[0] is not gram
+                or not np.array_equal(entry[1], rows)
+                or (entry[2].pool is not pool)
+                or not entry[2].usable
+            ):
+                if entry is not None:
+                    entry[2].drop()
                 beta, extra_eps = self._weights(gram, acts, rows, j)
                 st = None if states is None or len(states) != gram.shape[0] else states[rows]
-                path = SupportPath(beta, factor=self.F, states=st)
-                entry = (gram, rows, path, extra_eps)
+                entry = (gram, rows, _PathHandle.new(beta, self.F, st, pool), extra_eps)
                 store[("path", j)] = entry
-            _, _, path, extra_eps = entry
-            for r, eps in enumerate(self.radii):
-                sol = path.solve(Vs[:, r], eps + extra_eps, sense=sense, tol=self.spec.tol)
+            entries.append(entry)
+        for r, eps in enumerate(self.radii):
+            # every action's path first (in parallel when they live in worker processes)
+            for _, _, path, extra_eps in entries:
+                path.submit(Vs[:, r], eps + extra_eps, sense=sense, tol=self.spec.tol)
+            for j, (_, _, path, _) in enumerate(entries):
+                sol = path.result()
                 out[rows, j, r] = sol.values
                 if other is not None:
                     other[rows, j, r] = sol.primal
                 self._record(sol)
+
+    def _pool(self, n_actions: int, n_queries: int) -> PathWorkers | None:
+        """The worker processes of the path solver, or None to solve in this process."""
+        w = self.spec.workers
+        if w == "auto":
+            big = n_queries * self.F.shape[0] >= PARALLEL_MIN_SIZE
+            w = min(n_actions, usable_cpus()) if big else 1
+        w = min(int(w), n_actions)
+        if w <= 1:
+            return None
+        pool = self._processes.get("pool")
+        if pool is None or pool.n != w:
+            if pool is not None:
+                pool.close()
+            pool = self._processes["pool"] = PathWorkers(w)
+        return pool
+
+    def release(self) -> None:
+        """Stop the path solver's worker processes (started again when next needed)."""
+        pool = self._processes.pop("pool", None)
+        if pool is not None:
+            pool.close()
 
     def _exact_worst_case(self, Vs, gram, acts, sense, rows, out, other) -> None:
         for j in range(acts.shape[0]):
@@ -420,6 +473,51 @@ class _BoundMMDSupport:
                     if other is not None:
                         other[rows[sl], j, r] = sol.primal
                     self._record(sol)
+
+
+#: ``workers = "auto"`` solves the actions' paths in worker processes from this many
+#: (queries × support points) of one action: below it the processes' start (about a
+#: second) and the transfer of the weights cost more than the second core gains.
+PARALLEL_MIN_SIZE = 4_000_000
+
+
+class _PathHandle:
+    """One action's :class:`SupportPath`, in this process or in a worker process."""
+
+    _keys = itertools.count()
+
+    def __init__(self, local: SupportPath | None, pool: PathWorkers | None, key) -> None:
+        self.local, self.pool, self.key = local, pool, key
+        self._args = None
+
+    @classmethod
+    def new(cls, beta, factor, states, pool: PathWorkers | None) -> _PathHandle:
+        if pool is None:
+            return cls(SupportPath(beta, factor=factor, states=states), None, None)
+        key = next(cls._keys)
+        pool.create(key, beta, factor, states)
+        return cls(None, pool, key)
+
+    @property
+    def usable(self) -> bool:
+        return self.pool is None or (self.pool.alive and self.key in self.pool.keys)
+
+    def submit(self, v, eps, **kwargs) -> None:
+        if self.pool is None:
+            self._args = (v, eps, kwargs)
+        else:
+            self.pool.submit(self.key, v, eps, **kwargs)
+
+    def result(self):
+        if self.pool is None:
+            v, eps, kwargs = self._args
+            self._args = None
+            return self.local.solve(v, eps, **kwargs)
+        return self.pool.result(self.key)
+
+    def drop(self) -> None:
+        if self.pool is not None and self.usable:
+            self.pool.drop(self.key)
 
 
 def _per_gram(owner, gram) -> dict:

@@ -179,6 +179,13 @@ def _nominal_q(problem, cme, v_nom_next, gram, actions, terms) -> tuple[np.ndarr
     return vals[:, 0], q[:, :, 0]
 
 
+def _release(bound) -> None:
+    """Stop what a bound set up for one solve (e.g. the support path's worker processes)."""
+    release = getattr(bound, "release", None)
+    if release is not None:
+        release()
+
+
 def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding) -> None:
     if getattr(cme, "_factor", None) is None:
         raise NotFittedError("the embedding is not fitted: call cme.fit(transitions) first")
@@ -275,32 +282,35 @@ class DPResult:
         idx = np.empty((X.shape[0], R), dtype=np.int64)
         per_row = max(1, self.cme.query_bytes(1))
         step = max(1, int(max_bytes // per_row))
-        for start in range(0, X.shape[0], step):
-            sl = slice(start, min(start + step, X.shape[0]))
-            sub_terms = terms.rows(sl)
-            gram = self.cme.query_gram(X[sl])
-            qn = None
-            if self.tiebreak_values is not None:
-                _, qn = _nominal_q(
+        try:
+            for start in range(0, X.shape[0], step):
+                sl = slice(start, min(start + step, X.shape[0]))
+                sub_terms = terms.rows(sl)
+                gram = self.cme.query_gram(X[sl])
+                qn = None
+                if self.tiebreak_values is not None:
+                    _, qn = _nominal_q(
+                        self.problem,
+                        self.cme,
+                        self.tiebreak_values[stage + 1],
+                        gram,
+                        self.problem.action_array,
+                        sub_terms,
+                    )
+                vals[sl], idx[sl] = bellman_step(
                     self.problem,
-                    self.cme,
-                    self.tiebreak_values[stage + 1],
+                    self.bound,
+                    self.sample_values[stage + 1],
                     gram,
                     self.problem.action_array,
                     sub_terms,
+                    extra_values=None
+                    if self.support_values is None
+                    else self.support_values[stage + 1],
+                    tiebreak=qn,
                 )
-            vals[sl], idx[sl] = bellman_step(
-                self.problem,
-                self.bound,
-                self.sample_values[stage + 1],
-                gram,
-                self.problem.action_array,
-                sub_terms,
-                extra_values=None
-                if self.support_values is None
-                else self.support_values[stage + 1],
-                tiebreak=qn,
-            )
+        finally:
+            _release(self.bound)
         return vals, idx
 
     def value(self, states, stage: int = 0, *, radius: float | None = None) -> np.ndarray:
@@ -422,33 +432,38 @@ def solve(
     Vn = np.empty((N + 1, n)) if track else None
     if track:
         Vn[N] = V[N, :, 0]
-    for k in range(N - 1, -1, -1):
-        v_next = V[k + 1, :m]
-        rows_other = None if other_side is None else np.empty((n, R))
-        for sl in blocks:
-            gram = cache if cache is not None else cme.query_gram(Q[sl])
-            ev = None if extra is None else V[k + 1, m + G :]
-            terms = terms_all.rows(sl)
-            qn = None
-            if track:
-                Vn[k, sl], qn = _nominal_q(problem, cme, Vn[k + 1, :m], gram, actions, terms)
-            V[k, sl], idx = bellman_step(
-                problem, bound, v_next, gram, actions, terms, extra_values=ev, tiebreak=qn
-            )
-            lo, hi = min(max(sl.start, m), m + G), min(max(sl.stop, m), m + G)
-            pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
+    try:
+        for k in range(N - 1, -1, -1):
+            v_next = V[k + 1, :m]
+            rows_other = None if other_side is None else np.empty((n, R))
+            for sl in blocks:
+                gram = cache if cache is not None else cme.query_gram(Q[sl])
+                ev = None if extra is None else V[k + 1, m + G :]
+                terms = terms_all.rows(sl)
+                qn = None
+                if track:
+                    Vn[k, sl], qn = _nominal_q(problem, cme, Vn[k + 1, :m], gram, actions, terms)
+                V[k, sl], idx = bellman_step(
+                    problem, bound, v_next, gram, actions, terms, extra_values=ev, tiebreak=qn
+                )
+                lo, hi = min(max(sl.start, m), m + G), min(max(sl.stop, m), m + G)
+                pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
+                if other_side is not None:
+                    W_other = bound.last_other
+                    pts = slice(lo - sl.start, hi - sl.start)
+                    other_side[k, lo - m : hi - m] = _other_side(
+                        problem, W_other[pts], terms.rows(pts)
+                    )
+                    carried = (-1.0 if cost else 1.0) * sup_gap[k + 1]
+                    rows_other[sl] = _other_side(problem, W_other + carried[None, None, :], terms)
             if other_side is not None:
-                W_other = bound.last_other
-                pts = slice(lo - sl.start, hi - sl.start)
-                other_side[k, lo - m : hi - m] = _other_side(problem, W_other[pts], terms.rows(pts))
-                carried = (-1.0 if cost else 1.0) * sup_gap[k + 1]
-                rows_other[sl] = _other_side(problem, W_other + carried[None, None, :], terms)
-        if other_side is not None:
-            value_other[k] = rows_other[m : m + G]
-            diff = rows_other[support_rows] - V[k, support_rows]
-            sup_gap[k] = np.maximum((-diff if cost else diff).max(axis=0, initial=0.0), 0.0)
-        if progress is not None:
-            progress(N - k, N)
+                value_other[k] = rows_other[m : m + G]
+                diff = rows_other[support_rows] - V[k, support_rows]
+                sup_gap[k] = np.maximum((-diff if cost else diff).max(axis=0, initial=0.0), 0.0)
+            if progress is not None:
+                progress(N - k, N)
+    finally:
+        _release(bound)
     return DPResult(
         problem=problem,
         ambiguity=ambiguity,
