@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import integrate, special, stats
 
-from kdrc.errors import InputError, ShapeError
+from kdrc.errors import InputError, NotFittedError, ShapeError
 from kdrc.groundtruth import (
     GridDPResult,
     MonteCarloResult,
@@ -497,3 +497,76 @@ def test_bad_monte_carlo_input_is_rejected():
         monte_carlo(system, "safety", zero_policy, [[0.0]])
     with pytest.raises(InputError, match="stage must be"):
         grid_dp(system, prob, -1.0, 1.0, cells=50).policy(1, [[0.0]])
+
+
+# -- the embedding's own error ----------------------------------------------
+
+
+def _hermite_reference(cme, system, x, a, nodes: int):
+    """‖ψ̂ − ψ‖² by Gauss–Hermite quadrature of both expectations (no closed form):
+    E f(X⁺) over the true normal law of X⁺, on a tensor rule in the state dimensions."""
+    from kdrc.groundtruth import _marginals
+
+    t, w = np.polynomial.hermite.hermgauss(nodes)
+    d = cme.transitions_.state_dim
+    marg = _marginals(system, d)
+    mu = system.mean_next(x[None, :], a[None, :])[0] + np.array([m.mean() for m in marg])
+    sd = np.array([m.std() for m in marg])
+    pts = np.array(list(itertools.product(t, repeat=d)))
+    Y = mu + math.sqrt(2.0) * sd * pts  # (nodes^d, d)
+    W = np.prod(np.array(list(itertools.product(w, repeat=d))), axis=1) / math.pi ** (d / 2)
+    k = cme.output_kernel_
+    Xn = cme.transitions_.next_states
+    b = cme.weights(x[None, :], a[None, :])[0, 0]
+    quad = b @ k.matrix(Xn, Xn) @ b
+    cross = W @ (k.matrix(Y, Xn) @ b)
+    const = W @ k.matrix(Y, Y) @ W
+    return quad - 2.0 * cross + const
+
+
+@pytest.mark.parametrize("dim", [1, 2])
+def test_embedding_error_matches_gauss_hermite_quadrature(dim):
+    from kdrc import ConditionalMeanEmbedding, Delta, Gaussian, StateActionKernel
+    from kdrc.groundtruth import embedding_error
+    from kdrc.systems import DoubleIntegrator, sample_transitions
+
+    if dim == 1:
+        system = TCL(noise=stats.norm(0.1, 0.4))  # a noise mean is part of the law
+        tr = sample_transitions(system, 200, lower=[19], upper=[22], seed=1)
+        X = np.array([[19.4], [20.6], [21.9]])
+        gamma, nodes = 20.0, 80
+    else:
+        system = DoubleIntegrator(noise_sd=(0.15, 0.2))
+        tr = sample_transitions(system, 200, lower=[-1, -1], upper=[1, 1], seed=1)
+        X = np.array([[0.0, 0.0], [0.5, -0.3]])
+        gamma, nodes = (4.0, 2.0), 40
+    cme = ConditionalMeanEmbedding(StateActionKernel(Gaussian(gamma), Delta()), bandwidth=None).fit(
+        tr
+    )
+    A = np.asarray(system.actions, dtype=float)
+    err = embedding_error(cme, system, X, A, block=37)  # blocks that do not divide m
+    assert err.shape == (X.shape[0], A.shape[0]) and np.all(err > 0)
+    for i, j in itertools.product(range(X.shape[0]), range(A.shape[0])):
+        ref = _hermite_reference(cme, system, X[i], A[j], nodes)
+        # the rule integrates these entire functions to round-off; err² is O(0.1)
+        assert err[i, j] ** 2 == pytest.approx(ref, abs=1e-9)
+
+
+def test_embedding_error_bad_input():
+    from kdrc import ConditionalMeanEmbedding, Delta, Gaussian, Laplacian, StateActionKernel
+    from kdrc.groundtruth import embedding_error
+    from kdrc.systems import sample_transitions
+
+    system = TCL(noise=stats.norm(0.0, 0.4))
+    tr = sample_transitions(system, 60, lower=[19], upper=[22], seed=0)
+    X, A = np.array([[20.0]]), np.array([[0.0], [1.0]])
+    with pytest.raises(NotFittedError):
+        embedding_error(ConditionalMeanEmbedding(), system, X, A)
+    lap = ConditionalMeanEmbedding(StateActionKernel(Laplacian(1.0), Delta())).fit(tr)
+    with pytest.raises(InputError, match="Gaussian output kernel, got Laplacian"):
+        embedding_error(lap, system, X, A)
+    cme = ConditionalMeanEmbedding(StateActionKernel(Gaussian(10.0), Delta())).fit(tr)
+    with pytest.raises(InputError, match="normal noise; coordinate 0"):
+        embedding_error(cme, TCL(), X, A)  # the authors' truncated normal
+    with pytest.raises(ShapeError):
+        embedding_error(cme, system, np.zeros((2, 3)), A)

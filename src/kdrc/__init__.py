@@ -25,7 +25,7 @@ from .errors import (
     ShapeError,
 )
 from .features import Nystrom, RandomFourier
-from .groundtruth import grid_dp, grid_dp_nd, monte_carlo, tensor_grid
+from .groundtruth import embedding_error, grid_dp, grid_dp_nd, monte_carlo, tensor_grid
 from .io import read_transitions, write_transitions_csv
 from .kernels import (
     CubicSpline,
@@ -93,6 +93,7 @@ __all__ = [
     "Transitions",
     "__version__",
     "authors_tcl_noise",
+    "embedding_error",
     "grid_dp",
     "grid_dp_nd",
     "load_config",
