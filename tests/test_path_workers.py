@@ -82,3 +82,45 @@ def test_a_dead_worker_is_a_numerical_error():
 def test_bad_number_of_workers(n):
     with pytest.raises(InputError, match="integer >= 1"):
         PathWorkers(n)
+
+
+def test_two_paths_in_one_process_answer_in_any_order():
+    _z, xq, beta, F, v = _path_instance(seed=5)
+    pool = PathWorkers(1)
+    try:
+        pool.create("a", beta, F, xq)
+        pool.create("b", beta[::-1], F, None)
+        pool.submit("a", v, 0.05, tol=1e-5)
+        pool.submit("b", v, 0.1, tol=1e-5)
+        with pytest.raises(RuntimeError, match="already has a solve in flight"):
+            pool.submit("a", v, 0.05)
+        b = pool.result("b")  # a's reply comes first and is kept for it
+        a = pool.result("a")
+        want_a = SupportPath(beta, factor=F, states=xq).solve(v, 0.05, tol=1e-5)
+        want_b = SupportPath(beta[::-1], factor=F).solve(v, 0.1, tol=1e-5)
+        np.testing.assert_allclose(a.values, want_a.values, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b.values, want_b.values, rtol=0, atol=1e-12)
+    finally:
+        pool.close()
+
+
+def test_a_freed_handle_frees_its_path_in_the_worker():
+    import gc
+
+    from kdrc.ambiguity import _PathHandle
+
+    _z, xq, beta, F, v = _path_instance()
+    pool = PathWorkers(1)
+    try:
+        h = _PathHandle.new(beta, F, xq, pool)
+        first = h.key
+        h.submit(v, 0.05)
+        assert np.all(np.isfinite(h.result().values))
+        del h
+        gc.collect()
+        h2 = _PathHandle.new(beta, F, xq, pool)  # the stale path is dropped first
+        assert set(pool.keys) == {h2.key} and first != h2.key
+        h2.submit(v, 0.05)
+        assert np.all(np.isfinite(h2.result().values))
+    finally:
+        pool.close()

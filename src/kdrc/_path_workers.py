@@ -88,6 +88,8 @@ class PathWorkers:
         self._procs: list[subprocess.Popen] = []
         self._owner: dict = {}  # key -> process index
         self._owed = [deque() for _ in range(self.n)]  # per process: (key, request) in order
+        self._stale: list = []  # keys to drop at the next create (see forget)
+        self._ready: dict = {}  # solve replies read while waiting for another one
         self._finalizer = weakref.finalize(self, _close, self._procs)
 
     @property
@@ -156,6 +158,12 @@ class PathWorkers:
         caller goes on (an error is raised at the path's next :meth:`result`).
         """
         self._start()
+        while self._stale:  # paths nobody holds any more: free them before adding one
+            old = self._stale.pop()
+            if old in self._owner:
+                j = self._owner.pop(old)
+                self._send(j, ("drop", old))
+                self._owed[j].append((old, "drop"))
         if key in self._owner:
             self.drop(key)
         load = [0] * self.n
@@ -169,7 +177,7 @@ class PathWorkers:
     def submit(self, key, v, eps, **kwargs) -> None:
         """Start ``path.solve(v, eps, **kwargs)``; collect it with :meth:`result`."""
         i = self._owner[key]
-        if (key, "solve") in self._owed[i]:
+        if (key, "solve") in self._owed[i] or (key, "solve") in self._ready:
             raise RuntimeError(f"path {key!r} already has a solve in flight")
         self._send(i, ("solve", key, v, eps, kwargs))
         self._owed[i].append((key, "solve"))
@@ -179,7 +187,13 @@ class PathWorkers:
         return self._collect(self._owner[key], (key, "solve"))
 
     def _collect(self, i: int, wanted):
-        """Read process ``i``'s replies in order up to ``wanted``; raise the first error."""
+        """Read process ``i``'s replies in order up to ``wanted``; raise the first error.
+
+        A solve reply read on the way (another path of the same process) is kept
+        for its own :meth:`result`.
+        """
+        if wanted in self._ready:
+            return self._ready.pop(wanted)
         owed = self._owed[i]
         if wanted not in owed:
             raise RuntimeError(f"no reply owed for {wanted!r}")
@@ -189,6 +203,8 @@ class PathWorkers:
                 payload = self._recv(i)
                 if tag == wanted:
                     return payload
+                if tag[1] == "solve":
+                    self._ready[tag] = payload
         except BaseException:
             self.close(kill=True)  # the replies still owed would be out of step
             raise
@@ -201,6 +217,14 @@ class PathWorkers:
             self._owed[i].append((key, "drop"))
             self._collect(i, (key, "drop"))
 
+    def forget(self, key) -> None:
+        """Mark a path for dropping at the next :meth:`create`.
+
+        Safe to call from a finalizer (it sends nothing): a handle's finalizer
+        calls it when the query Gram that held the handle is freed.
+        """
+        self._stale.append(key)
+
     def close(self, kill: bool = False) -> None:
         """Stop the processes (their paths are lost); a later :meth:`create` starts new ones.
 
@@ -210,6 +234,8 @@ class PathWorkers:
         _close(self._procs, kill)
         self._procs.clear()
         self._owner.clear()
+        self._stale.clear()
+        self._ready.clear()
         for owed in self._owed:
             owed.clear()
 

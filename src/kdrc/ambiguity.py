@@ -16,6 +16,7 @@ probability) or ``"sup"`` (cost: the adversary raises the cost).
 from __future__ import annotations
 
 import itertools
+import weakref
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -496,7 +497,10 @@ class _PathHandle:
             return cls(SupportPath(beta, factor=factor, states=states), None, None)
         key = next(cls._keys)
         pool.create(key, beta, factor, states)
-        return cls(None, pool, key)
+        handle = cls(None, pool, key)
+        # freed with the query Gram that holds it: the worker frees the path too
+        weakref.finalize(handle, pool.forget, key)
+        return handle
 
     @property
     def usable(self) -> bool:
