@@ -34,9 +34,19 @@ from .errors import InputError, NumericalError
 __all__ = ["PathWorkers", "usable_cpus"]
 
 
-#: What a worker process runs (``-c`` rather than ``-m``: the module is already imported
-#: by ``kdrc`` itself, and runpy warns when such a module is run as ``__main__``).
-_CHILD = "from kdrc._path_workers import _serve; _serve()"
+#: What a worker process runs.  ``kdrc`` is registered as a bare package over this
+#: directory, so only the path solver's modules are imported (about 0.5 s), not the
+#: whole library through ``kdrc/__init__`` (matplotlib, scipy.stats, ...: several
+#: seconds); ``-c`` rather than ``-m`` because runpy warns about a module run as
+#: ``__main__`` that its package has already imported.
+_CHILD = (
+    "import sys, types\n"
+    "pkg = types.ModuleType('kdrc')\n"
+    "pkg.__path__ = [{path!r}]\n"
+    "sys.modules['kdrc'] = pkg\n"
+    "from kdrc._path_workers import _serve\n"
+    "_serve()\n"
+)
 
 
 def usable_cpus() -> int:
@@ -106,15 +116,17 @@ class PathWorkers:
         if self._procs:
             return
         env = dict(os.environ)
-        src = str(Path(__file__).resolve().parents[1])  # the directory holding kdrc
-        env["PYTHONPATH"] = os.pathsep.join([src, *filter(None, [env.get("PYTHONPATH")])])
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             env[var] = str(self.threads)
         try:
             for _ in range(self.n):
                 self._procs.append(
                     subprocess.Popen(
-                        [sys.executable, "-c", _CHILD],
+                        [
+                            sys.executable,
+                            "-c",
+                            _CHILD.format(path=str(Path(__file__).resolve().parent)),
+                        ],
                         stdin=subprocess.PIPE,
                         stdout=subprocess.PIPE,
                         env=env,
