@@ -13,6 +13,12 @@ per method:
 * value — the mean robust value (a method that always says 0 covers trivially),
 * policy loss — mean (optimal true value − true value of the returned policy).
 
+It also checks the radius itself: the exact distance between each data set's
+embedding and the true one, ``‖ψ̂(x, a) − ψ(x, a)‖_H``
+(:func:`kdrc.groundtruth.embedding_error`, closed form for the Gaussian output
+kernel and normal noise), at 200 states evenly spaced in S and both actions,
+against that data set's bootstrap ε: how often the true law is in the ball.
+
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
 """
 
@@ -27,7 +33,7 @@ from threadpoolctl import threadpool_limits
 
 import kdrc
 from kdrc.ambiguity import AMBIGUITY_SETS
-from kdrc.groundtruth import grid_dp
+from kdrc.groundtruth import embedding_error, grid_dp
 
 
 def methods(
@@ -68,6 +74,12 @@ def main() -> None:
     p.add_argument("--replicates", type=int, default=50)
     p.add_argument("--cells", type=int, default=2000)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--output-gamma",
+        type=float,
+        default=100.0,
+        help="γ of the Gaussian output kernel (the RKHS that defines the MMD)",
+    )
     p.add_argument("--threads", type=int, default=2)
     p.add_argument(
         "--support-grid",
@@ -95,13 +107,16 @@ def main() -> None:
         rows: dict[str, list] = {}
         seconds: dict[str, float] = {}
         radii = []
+        true_err = []  # per data set: (200, 2) exact embedding errors in S
+        probe = np.linspace(19.0, 22.0, 200)[:, None]
         for k in range(args.datasets):
             data = kdrc.sample_transitions(
                 system, args.samples, lower=[19], upper=[22], seed=args.seed + 1000 + k
             )
             cme = kdrc.ConditionalMeanEmbedding(
-                kdrc.StateActionKernel(kdrc.Gaussian(100.0), kdrc.Delta())
+                kdrc.StateActionKernel(kdrc.Gaussian(args.output_gamma), kdrc.Delta())
             ).fit(data)
+            true_err.append(embedding_error(cme, system, probe, problem.action_array))
             chosen = methods(
                 args.confidence, args.replicates, args.seed + k, args.support_grid, system
             )
@@ -133,6 +148,15 @@ def main() -> None:
         )
         + f"{elapsed:.0f} s"
     )
+    if radii:
+        eps = np.asarray(radii)[:, None, None]
+        err = np.stack(true_err)  # (K, 200, 2)
+        print(
+            f"true embedding error ‖ψ̂ − ψ‖ in S: median {np.median(err):.3f}, "
+            f"max {err.max():.3f}; within the data set's ε at {np.mean(err <= eps):.3f} "
+            f"of (data set, state, action) pairs; everywhere in S in "
+            f"{int(np.sum(np.all(err <= eps, axis=(1, 2))))} of {len(radii)} data sets"
+        )
     print()
     print(
         "| method | coverage | mean robust value | mean gap to optimum | mean policy loss "
