@@ -190,6 +190,7 @@ def test_support_paths_in_worker_processes_give_the_in_process_values(cme, monke
     serial = solve(problem, cme, MMDSupport(RADII, tol=1e-5, workers=1), points=GRID)
     monkeypatch.setattr(amb, "PARALLEL_MIN_SIZE", 1)  # "auto" takes processes even here
     monkeypatch.setattr(amb, "usable_cpus", lambda: 2)
+    monkeypatch.setattr(amb, "blas_threads", lambda: 2)
     started = []
     real = amb.PathWorkers
 
@@ -209,10 +210,22 @@ def test_support_paths_in_worker_processes_give_the_in_process_values(cme, monke
     assert started == [2, 2] and par.bound._processes == {}
 
 
-def test_support_workers_auto_stays_in_process_for_small_paths(cme):
+def test_support_workers_auto_stays_in_process_for_small_paths(cme, monkeypatch):
+    from threadpoolctl import threadpool_limits
+
+    import kdrc.ambiguity as amb
+
     bound = MMDSupport(RADII).bind(cme)
     assert bound._pool(2, cme.m) is None  # 120 × 120 entries: not worth a process
     assert MMDSupport(RADII, workers=4).bind(cme)._pool(1, cme.m) is None  # one action
+    monkeypatch.setattr(amb, "PARALLEL_MIN_SIZE", 1)
+    monkeypatch.setattr(amb, "usable_cpus", lambda: 2)
+    with threadpool_limits(1):  # a budget of one BLAS thread (e.g. a dask task): no processes
+        assert bound._pool(2, cme.m) is None
+    monkeypatch.setattr(amb, "blas_threads", lambda: 2)
+    pool = bound._pool(2, cme.m)
+    assert pool is not None and pool.n == 2 and not pool.alive  # started on first use
+    bound.release()
 
 
 @pytest.mark.parametrize("workers", [0, -2, 1.5, True, "many"])

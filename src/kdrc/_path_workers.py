@@ -31,7 +31,7 @@ from pathlib import Path
 
 from .errors import InputError, NumericalError
 
-__all__ = ["PathWorkers", "usable_cpus"]
+__all__ = ["PathWorkers", "blas_threads", "usable_cpus"]
 
 
 #: What a worker process runs.  ``kdrc`` is registered as a bare package over this
@@ -55,6 +55,18 @@ def usable_cpus() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+def blas_threads() -> int:
+    """The BLAS thread budget of this process now (``threadpoolctl``; the CPUs if no BLAS).
+
+    Inside ``threadpool_limits(1)`` (a dask task, or a user who runs jobs side by
+    side) it is 1, and ``workers = "auto"`` then stays in this process.
+    """
+    from threadpoolctl import threadpool_info
+
+    counts = [int(p["num_threads"]) for p in threadpool_info() if p.get("user_api") == "blas"]
+    return max(1, max(counts)) if counts else usable_cpus()
 
 
 def _close(procs: list, kill: bool = False) -> None:

@@ -24,7 +24,7 @@ import numpy as np
 
 from ._mmd_support import support_worst_case
 from ._moment import MomentWarmStart, moment_worst_case
-from ._path_workers import PathWorkers, usable_cpus
+from ._path_workers import PathWorkers, blas_threads, usable_cpus
 from ._support_path import SupportPath
 from ._validation import nonnegative, positive
 from .calibration import bootstrap_radius, check_confidence
@@ -247,10 +247,12 @@ class MMDSupport:
     workers : int or "auto"
         Processes that solve the actions' paths side by side (``solver =
         "path"``); each action's path stays in one process from stage to
-        stage, so the values do not depend on it.  ``"auto"`` (default): one
-        per action up to the usable CPUs when a path has at least
-        ``PARALLEL_MIN_SIZE`` (queries × support points) entries, else 1 (in
-        this process).  The processes are plain Python subprocesses
+        stage, so the values do not depend on it (up to round-off: BLAS
+        threading differs).  ``"auto"`` (default): one per action, up to the
+        usable CPUs and this process's BLAS thread budget (so inside
+        ``threadpool_limits(1)``, e.g. a dask task, it stays at 1), when a
+        path has at least ``PARALLEL_MIN_SIZE`` (queries × support points)
+        entries; else 1 (in this process).  The processes are plain Python subprocesses
         (:mod:`kdrc._path_workers`), stopped when the solve ends.
     """
 
@@ -431,7 +433,7 @@ class _BoundMMDSupport:
         w = self.spec.workers
         if w == "auto":
             big = n_queries * self.F.shape[0] >= PARALLEL_MIN_SIZE
-            w = min(n_actions, usable_cpus()) if big else 1
+            w = min(n_actions, usable_cpus(), blas_threads()) if big else 1
         w = min(int(w), n_actions)
         if w <= 1:
             return None
