@@ -44,6 +44,14 @@ from kdrc.cli import TCL_SAFE
 from kdrc.dp import solve
 
 
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's finished child processes."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--samples", type=int, default=7000)
@@ -115,9 +123,11 @@ def main() -> None:
         )
         observe(True)
         try:
-            t0 = time.perf_counter()
+            t0, c0, k0 = time.perf_counter(), time.process_time(), _children_cpu()
             res = solve(problem, cme, amb, points=points)
             dp_s = time.perf_counter() - t0
+            # the workers are waited for when the solve ends, so their CPU time is counted
+            dp_cpu, kids_cpu = time.process_time() - c0, _children_cpu() - k0
         finally:
             observe(False)
         n_q = sum(c["n"] for c in calls)
@@ -167,6 +177,12 @@ def main() -> None:
         f"DP (kdrc.dp.solve)     {dp_s:8.2f} s  (worst cases {wc_s:.2f} s in {len(calls)} calls, "
         f"workers = {workers})"
     )
+    if kids_cpu > 0:
+        print(
+            f"CPU time               {kids_cpu:8.2f} s in the worker processes "
+            f"({kids_cpu / 2:.2f} s each if two), {dp_cpu:.2f} s in this one "
+            "(unlike the wall time, not inflated by the host's steal)"
+        )
     if args.compare_serial:
         diff = float(np.abs(serial.values - res.values).max())
         print(
