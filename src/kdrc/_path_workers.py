@@ -9,8 +9,9 @@ that serve requests (not :mod:`multiprocessing`, so the user's
 ``__main__`` is never re-imported and a script without an ``if __name__ ==
 "__main__"`` guard still works), sends each path's weights once, and then per
 call only the values and radii; every path stays in its process from stage to
-stage.  A path's results are therefore the same as in-process ones: the same
-calls in the same order on the same arrays.
+stage.  A path's results are therefore those of the same path in this process
+(the same calls in the same order on the same arrays) up to round-off: a
+worker's BLAS may run on fewer threads.
 
 The protocol is pickle over the child's stdin and a duplicate of its stdout
 (the child's own stdout is redirected to stderr, so a stray print cannot
@@ -36,7 +37,7 @@ __all__ = ["PathWorkers", "blas_threads", "usable_cpus"]
 
 #: What a worker process runs.  ``kdrc`` is registered as a bare package over this
 #: directory, so only the path solver's modules are imported (about 0.5 s), not the
-#: whole library through ``kdrc/__init__`` (matplotlib, scipy.stats, ...: several
+#: whole library through ``kdrc/__init__`` (scipy.stats, scipy.optimize, ...:
 #: seconds); ``-c`` rather than ``-m`` because runpy warns about a module run as
 #: ``__main__`` that its package has already imported.
 _CHILD = (
