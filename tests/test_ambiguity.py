@@ -224,8 +224,30 @@ def test_support_workers_auto_stays_in_process_for_small_paths(cme, monkeypatch)
         assert bound._pool(2, cme.m) is None
     monkeypatch.setattr(amb, "blas_threads", lambda: 2)
     pool = bound._pool(2, cme.m)
-    assert pool is not None and pool.n == 2 and not pool.alive  # started on first use
+    assert pool is not None and pool.n == 2 and pool.alive
     bound.release()
+    assert not pool.alive and bound._processes == {}
+
+
+def test_support_workers_that_cannot_start(cme, monkeypatch):
+    """'auto' falls back to this process (one warning); an explicit count is an error."""
+    import kdrc._path_workers as pw
+    import kdrc.ambiguity as amb
+    from kdrc.errors import NumericalError
+
+    monkeypatch.setattr(amb, "PARALLEL_MIN_SIZE", 1)
+    monkeypatch.setattr(amb, "usable_cpus", lambda: 2)
+    monkeypatch.setattr(amb, "blas_threads", lambda: 2)
+    monkeypatch.setattr(pw.sys, "executable", "/nonexistent/python")
+    problem = SafetyProblem(horizon=2, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
+    with pytest.warns(RuntimeWarning, match="could not start the path worker processes"):
+        res = solve(problem, cme, MMDSupport(RADII, tol=1e-5), points=GRID)
+    monkeypatch.undo()
+    ref = solve(problem, cme, MMDSupport(RADII, tol=1e-5, workers=1), points=GRID)
+    np.testing.assert_allclose(res.values, ref.values, rtol=0, atol=1e-12)
+    monkeypatch.setattr(pw.sys, "executable", "/nonexistent/python")
+    with pytest.raises(NumericalError, match="could not start the path worker processes"):
+        solve(problem, cme, MMDSupport(RADII, tol=1e-5, workers=2), points=GRID)
 
 
 @pytest.mark.parametrize("workers", [0, -2, 1.5, True, "many"])

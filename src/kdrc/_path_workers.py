@@ -125,7 +125,8 @@ class PathWorkers:
         """Whether the processes are running (False before the first use and after close)."""
         return bool(self._procs) and all(p.poll() is None for p in self._procs)
 
-    def _start(self) -> None:
+    def start(self) -> None:
+        """Start the processes (done by the first :meth:`create` otherwise)."""
         if self._procs:
             return
         env = dict(os.environ)
@@ -182,7 +183,7 @@ class PathWorkers:
         Returns once the arrays are sent; the worker builds the path while the
         caller goes on (an error is raised at the path's next :meth:`result`).
         """
-        self._start()
+        self.start()
         while self._stale:  # paths nobody holds any more: free them before adding one
             old = self._stale.pop()
             if old in self._owner:

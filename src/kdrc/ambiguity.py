@@ -16,6 +16,7 @@ probability) or ``"sup"`` (cost: the adversary raises the cost).
 from __future__ import annotations
 
 import itertools
+import warnings
 import weakref
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
@@ -29,7 +30,7 @@ from ._support_path import SupportPath
 from ._validation import nonnegative, positive
 from .calibration import bootstrap_radius, check_confidence
 from .embedding import ConditionalMeanEmbedding
-from .errors import InputError, ShapeError
+from .errors import InputError, NumericalError, ShapeError
 from .lowrank import pivoted_cholesky
 from .rkhs import RKHSNorm
 
@@ -252,8 +253,10 @@ class MMDSupport:
         usable CPUs and this process's BLAS thread budget (so inside
         ``threadpool_limits(1)``, e.g. a dask task, it stays at 1), when a
         path has at least ``PARALLEL_MIN_SIZE`` (queries × support points)
-        entries; else 1 (in this process).  The processes are plain Python subprocesses
-        (:mod:`kdrc._path_workers`), stopped when the solve ends.
+        entries; else 1 (in this process).  The processes are plain Python
+        subprocesses (:mod:`kdrc._path_workers`), stopped when the solve ends.
+        If they cannot start, ``"auto"`` warns once and solves in this process;
+        an explicit count raises :class:`~kdrc.errors.NumericalError`.
     """
 
     radii: tuple[float, ...] | str = (0.0, 0.01, 0.05)
@@ -435,13 +438,23 @@ class _BoundMMDSupport:
             big = n_queries * self.F.shape[0] >= PARALLEL_MIN_SIZE
             w = min(n_actions, usable_cpus(), blas_threads()) if big else 1
         w = min(int(w), n_actions)
-        if w <= 1:
+        if w <= 1 or (self.spec.workers == "auto" and self._processes.get("unavailable")):
             return None
         pool = self._processes.get("pool")
         if pool is None or pool.n != w:
             if pool is not None:
                 pool.close()
-            pool = self._processes["pool"] = PathWorkers(w)
+            pool = PathWorkers(w)
+            try:
+                pool.start()
+            except NumericalError as exc:
+                if self.spec.workers != "auto":
+                    raise
+                # e.g. an embedded interpreter without a usable sys.executable: say so once
+                warnings.warn(f"mmd-support: {exc}; solving in this process", RuntimeWarning, 2)
+                self._processes["unavailable"] = True
+                return None
+            self._processes["pool"] = pool
         return pool
 
     def release(self) -> None:
