@@ -85,11 +85,10 @@ def _close(procs: list, kill: bool = False) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
-        for f in (p.stdout,):
-            try:
-                f.close()
-            except OSError:
-                pass
+        try:
+            p.stdout.close()
+        except OSError:
+            pass
 
 
 class PathWorkers:
@@ -185,13 +184,8 @@ class PathWorkers:
         """
         self.start()
         while self._stale:  # paths nobody holds any more: free them before adding one
-            old = self._stale.pop()
-            if old in self._owner:
-                j = self._owner.pop(old)
-                self._send(j, ("drop", old))
-                self._owed[j].append((old, "drop"))
-        if key in self._owner:
-            self.drop(key)
+            self.drop(self._stale.pop())
+        self.drop(key)
         load = [0] * self.n
         for j in self._owner.values():
             load[j] += 1
@@ -236,12 +230,14 @@ class PathWorkers:
             raise
 
     def drop(self, key) -> None:
-        """Forget a path (frees its memory in the worker)."""
+        """Forget a path (frees its memory in the worker; its reply is read with the next).
+
+        Nothing happens for a key no worker holds.
+        """
         i = self._owner.pop(key, None)
         if i is not None and self.alive:
             self._send(i, ("drop", key))
             self._owed[i].append((key, "drop"))
-            self._collect(i, (key, "drop"))
 
     def forget(self, key) -> None:
         """Mark a path for dropping at the next :meth:`create`.
