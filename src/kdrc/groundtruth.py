@@ -1378,15 +1378,16 @@ def embedding_error(cme, system, states, actions, *, block: int = 2048) -> np.nd
         sl = slice(start, min(start + int(block), m))
         L = kernel.matrix(Xn, Xn[sl])  # (m, b)
         quad += np.einsum("qb,qb->q", Bf @ L, Bf[:, sl])
+    # g is a Gaussian kernel with γ_d / (1 + 2γ_dσ_d²) between the means and the next states
     s2 = 1.0 + 2.0 * gamma * var
-    cross = np.empty(n * M)
+    smoothed = Gaussian(tuple((gamma / s2).tolist()))
+    cross = np.empty((n, M))
     for j in range(M):
         mu = _means(system, X, A[j]) + loc  # (n, d)
         for start in range(0, n, int(block)):
             sl = slice(start, min(start + int(block), n))
-            diff2 = (Xn[None, :, :] - mu[sl, None, :]) ** 2  # (b, m, d)
-            g = np.exp(-np.sum(gamma * diff2 / s2, axis=2)) / np.sqrt(np.prod(s2))
-            cross[np.arange(sl.start, sl.stop) * M + j] = np.einsum("bm,bm->b", B[sl, j], g)
+            cross[sl, j] = np.einsum("bm,bm->b", B[sl, j], smoothed.matrix(mu[sl], Xn))
+    cross /= np.sqrt(np.prod(s2))
     c = 1.0 / np.sqrt(np.prod(1.0 + 4.0 * gamma * var))
-    err2 = quad - 2.0 * cross + c
-    return np.sqrt(np.maximum(err2, 0.0)).reshape(n, M)
+    err2 = quad.reshape(n, M) - 2.0 * cross + c
+    return np.sqrt(np.maximum(err2, 0.0))
