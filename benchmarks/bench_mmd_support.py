@@ -19,7 +19,7 @@ certified lower bounds), and their distance is printed.
 ``--workers`` is ``MMDSupport.workers`` (default "auto": here one process per
 action).  ``--compare-serial`` also runs the DP with ``workers = 1`` (every path
 in this process) in the same run, after the parallel one, and prints the ratio
-and whether the values are identical.
+and the largest difference of the values.
 
 Run:  .venv/bin/python benchmarks/bench_mmd_support.py [--samples 7000] [--eps 0.05]
       [--tol 1e-4] [--threads 2] [--baseline-queries 32] [--baseline-stages 3]
@@ -146,11 +146,7 @@ def main() -> None:
         base_s, base_n, worst_excess, worst_below = 0.0, 0, -np.inf, 0.0
         for k in stages:
             v = calls[k * len(acts)]["v"]
-            kw = (
-                {"workers": 1}
-                if args.rank_tol is None
-                else {"rank_tol": args.rank_tol, "workers": 1}
-            )
+            kw = {"workers": 1} | ({} if args.rank_tol is None else {"rank_tol": args.rank_tol})
             old = MMDSupport(radii=(args.eps,), tol=args.tol, solver="exact", **kw).bind(cme)
             t0 = time.perf_counter()
             old.worst_case(v[:, None], gram, acts, "inf")
