@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.kdrc-installed
 DEMO_OUT ?= demo-output
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test lint bench clean venv install-check
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,7 +20,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q
+
+# The wheel in a fresh venv without extras, and the command line run as a user would.
+install-check:
+	PYTHON=$(PYTHON) bash .ci/install-check
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -1,7 +1,7 @@
 """The paper-size TCL workload shared by the DP benchmarks (bench_moment, bench_mmd_support).
 
 ``m`` TCL transitions from states uniform on the safe set, and one method of
-``kdrc reproduce tcl`` (``kdrc.cli._tcl_methods``), its problem document
+``kdrc reproduce tcl`` (``kdrc.cli.app._tcl_methods``), its problem document
 optionally changed, parsed and built through the library's normal path
 (``Config.build_*``); the embedding is fitted and the fit timed.
 """
@@ -11,9 +11,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from kdrc.cli import _tcl_methods, _tcl_transitions
-from kdrc.config import parse_config
-from kdrc.systems import TCL
+from kdrc.cli.app import _tcl_methods, _tcl_transitions
+from kdrc.config.schema import parse_config
+from kdrc.reference.systems import TCL
 
 
 def tcl_workload(samples: int, seed: int, method: str, base_dir: Path, **changes):

@@ -3,7 +3,7 @@
 Workload: TCL, m = 7000 transitions (seed 0), 18 stages, 2 actions, 35 output
 points, one radius (``--eps``, default 0.05), the library-default embedding,
 the support = the m next states; solved through the library's normal path
-(``Config.build_*`` and ``kdrc.dp.solve``; the embedding fit is timed apart).
+(``Config.build_*`` and ``kdrc.control.dp.solve``; the embedding fit is timed apart).
 The DP asks for the worst case at every next state and output point inside the
 safe set, for both actions, at every stage.
 
@@ -37,11 +37,11 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-import kdrc.ambiguity as amb_module
+import kdrc.ambiguity.sets as amb_module
 from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
-from kdrc.ambiguity import MMDSupport
-from kdrc.cli import TCL_SAFE
-from kdrc.dp import solve
+from kdrc.ambiguity.sets import MMDSupport
+from kdrc.cli.app import TCL_SAFE
+from kdrc.control.dp import solve
 
 
 def _children_cpu() -> float:
@@ -170,7 +170,7 @@ def main() -> None:
     )
     print(f"fit (apart)            {fit_s:8.2f} s")
     print(
-        f"DP (kdrc.dp.solve)     {dp_s:8.2f} s  (worst cases {wc_s:.2f} s in {len(calls)} calls, "
+        f"DP (dp.solve)          {dp_s:8.2f} s  (worst cases {wc_s:.2f} s in {len(calls)} calls, "
         f"workers = {workers})"
     )
     if kids_cpu > 0:

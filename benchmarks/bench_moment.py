@@ -4,9 +4,9 @@ Workload: the ``moment`` method of ``kdrc reproduce tcl`` — TCL, m = 7000
 transitions (seed 0), 18 transitions, ``Moment(b=0.1, c=1.5, source="system",
 system="tcl")`` with the library-default embedding, values at the m next
 states and 35 grid points: 2 × (m + 35) worst cases per stage, about 253 000
-in all.  Its problem document (``kdrc.cli._tcl_methods``) is parsed and solved
-through the library's normal path (``Config.build_*`` and ``kdrc.dp.solve``,
-as ``kdrc.config.solve_config`` does; the embedding fit is timed apart).
+in all.  Its problem document (``kdrc.cli.app._tcl_methods``) is parsed and solved
+through the library's normal path (``Config.build_*`` and ``kdrc.control.dp.solve``,
+as ``kdrc.config.schema.solve_config`` does; the embedding fit is timed apart).
 Every call of the worst case is observed (inputs, output, seconds).
 
 Baseline, measured in the same run: the previous solver (HiGHS, block column
@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-import kdrc.ambiguity as ambiguity_module
+import kdrc.ambiguity.sets as ambiguity_module
 from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
 from kdrc import _moment
-from kdrc.dp import solve
+from kdrc.control.dp import solve
 
 
 def main() -> None:
@@ -148,7 +148,7 @@ def main() -> None:
         f"{problem.horizon} stages, {len(points)} output points, BLAS threads = {args.threads}"
     )
     print(f"fit (apart)           {fit_s:8.2f} s")
-    print(f"DP (kdrc.dp.solve)    {dp_s:8.2f} s  (worst cases {wc_s:.2f} s in {len(calls)} calls)")
+    print(f"DP (dp.solve)         {dp_s:8.2f} s  (worst cases {wc_s:.2f} s in {len(calls)} calls)")
     print(f"worst cases           {n_q:8d}  ({new_per_q * 1e6:.1f} µs each)")
     print(
         f"old solver (block)    {old_n:8d} queries of {len(pick)} calls, "

@@ -60,7 +60,7 @@ def run(
     """
     import kdrc
     from kdrc import distributed as kd
-    from kdrc.systems import SYSTEMS
+    from kdrc.reference.systems import SYSTEMS
 
     # ---- sweep
     tr = kdrc.sample_transitions(kdrc.TCL(), samples, lower=[19], upper=[22], seed=0)

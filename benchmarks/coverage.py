@@ -15,7 +15,7 @@ per method:
 
 It also checks the radius itself: the exact distance between each data set's
 embedding and the true one, ``‖ψ̂(x, a) − ψ(x, a)‖_H``
-(:func:`kdrc.groundtruth.embedding_error`, closed form for the Gaussian output
+(:func:`kdrc.reference.groundtruth.embedding_error`, closed form for the Gaussian output
 kernel and normal noise), at 200 states evenly spaced in S and both actions,
 against that data set's bootstrap ε: how often the true law is in the ball.
 
@@ -32,8 +32,8 @@ from scipy import stats
 from threadpoolctl import threadpool_limits
 
 import kdrc
-from kdrc.ambiguity import AMBIGUITY_SETS
-from kdrc.groundtruth import embedding_error, grid_dp
+from kdrc.ambiguity.sets import AMBIGUITY_SETS
+from kdrc.reference.groundtruth import embedding_error, grid_dp
 
 
 def methods(

@@ -18,8 +18,8 @@ from kdrc import (
     sample_transitions,
     solve,
 )
-from kdrc.ambiguity import AMBIGUITY_SETS, MMDSupport, Moment
-from kdrc.errors import InputError, ShapeError
+from kdrc.ambiguity.sets import AMBIGUITY_SETS, MMDSupport, Moment
+from kdrc.core.errors import InputError, ShapeError
 
 GRID = np.linspace(19.0, 22.0, 7)[:, None]
 PROBLEM = SafetyProblem(horizon=2, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
@@ -138,7 +138,7 @@ def test_support_value_bounds_bracket_the_exact_robust_value(cme, kind):
     reverse for cost), against the per-query solver at tol 1e-8 (whose own values are
     within 4e-8 of the exact value over 4 stages). At tol 1e-3 the bracket is not
     trivially tight, and it widens backwards by at most one step's gap per stage."""
-    from kdrc.problems import CostProblem
+    from kdrc.core.problems import CostProblem
 
     if kind == "safety":
         problem = SafetyProblem(horizon=4, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
@@ -184,7 +184,7 @@ def test_support_solver_name_and_report_flag_are_checked():
 def test_support_paths_in_worker_processes_give_the_in_process_values(cme, monkeypatch):
     """Each action's path in its own process: the same calls on the same arrays, so the same
     values (only BLAS threading could change round-off, and these arrays are small)."""
-    import kdrc.ambiguity as amb
+    import kdrc.ambiguity.sets as amb
 
     problem = SafetyProblem(horizon=3, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
     serial = solve(problem, cme, MMDSupport(RADII, tol=1e-5, workers=1), points=GRID)
@@ -213,7 +213,7 @@ def test_support_paths_in_worker_processes_give_the_in_process_values(cme, monke
 def test_support_workers_auto_stays_in_process_for_small_paths(cme, monkeypatch):
     from threadpoolctl import threadpool_limits
 
-    import kdrc.ambiguity as amb
+    import kdrc.ambiguity.sets as amb
 
     bound = MMDSupport(RADII).bind(cme)
     assert bound._pool(2, cme.m) is None  # 120 × 120 entries: not worth a process
@@ -231,9 +231,9 @@ def test_support_workers_auto_stays_in_process_for_small_paths(cme, monkeypatch)
 
 def test_support_workers_that_cannot_start(cme, monkeypatch):
     """'auto' falls back to this process (one warning); an explicit count is an error."""
-    import kdrc._path_workers as pw
-    import kdrc.ambiguity as amb
-    from kdrc.errors import NumericalError
+    import kdrc.ambiguity.sets as amb
+    import kdrc.solvers.path_workers as pw
+    from kdrc.core.errors import NumericalError
 
     monkeypatch.setattr(amb, "PARALLEL_MIN_SIZE", 1)
     monkeypatch.setattr(amb, "usable_cpus", lambda: 2)

@@ -14,8 +14,8 @@ from kdrc import (
     sample_transitions,
     solve,
 )
-from kdrc.calibration import bootstrap_radius
-from kdrc.errors import InputError
+from kdrc.ambiguity.calibration import bootstrap_radius
+from kdrc.core.errors import InputError
 
 ACTIONS = [[0.0], [1.0]]
 

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from issue_example import EXAMPLE
 from kdrc import load_result, read_transitions
-from kdrc.cli import app
+from kdrc.cli.app import app
 
 # The problem file of the issue, verbatim.
 
@@ -369,7 +369,7 @@ def test_reproduce_reduced(tmp_path):
 def test_entry_point_in_a_subprocess(tmp_path):
     env = {**os.environ, "COLUMNS": "120"}
     p = subprocess.run(
-        [sys.executable, "-m", "kdrc.cli", "solve", str(tmp_path / "none.toml"), "--out", "x"],
+        [sys.executable, "-m", "kdrc", "solve", str(tmp_path / "none.toml"), "--out", "x"],
         capture_output=True,
         text=True,
         env=env,
@@ -380,6 +380,6 @@ def test_entry_point_in_a_subprocess(tmp_path):
         f"kdrc: error: {tmp_path / 'none.toml'}: problem file does not exist"
     ]
     v = subprocess.run(
-        [sys.executable, "-m", "kdrc.cli", "--version"], capture_output=True, text=True, env=env
+        [sys.executable, "-m", "kdrc", "--version"], capture_output=True, text=True, env=env
     )
     assert v.returncode == 0 and v.stdout.startswith("kdrc ")

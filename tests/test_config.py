@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import tomli_w
 
+import kdrc.ambiguity.sets as ambiguity_module
 from issue_example import EXAMPLE
 from kdrc import (
     TCL,
@@ -25,16 +26,15 @@ from kdrc import (
     sample_transitions,
     write_transitions_csv,
 )
-from kdrc import ambiguity as ambiguity_module
-from kdrc.config import (
+from kdrc.config.schema import (
     Config,
     config_to_toml,
     load_config,
     parse_config,
     resolve_config,
-    solve_config,
 )
-from kdrc.errors import ConfigError, DataError
+from kdrc.core.errors import ConfigError, DataError
+from kdrc.pipeline import solve_config
 
 # The problem file of the issue, verbatim.
 

@@ -21,8 +21,8 @@ from kdrc import (
     solve,
 )
 from kdrc import distributed as kd
-from kdrc.errors import InputError
-from kdrc.systems import SYSTEMS, TransitionSampler
+from kdrc.core.errors import InputError
+from kdrc.reference.systems import SYSTEMS, TransitionSampler
 
 PROBLEM = SafetyProblem(horizon=6, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
 POINTS = np.linspace(18.5, 22.5, 17)[:, None]
@@ -127,13 +127,13 @@ def solved():
 def test_blockwise_evaluation_is_identical_and_shares_one_model(client, solved, monkeypatch):
     queries = np.random.default_rng(1).uniform(-1.1, 1.1, (3000, 2))
     # the serial path never fits or factorises anything either
-    import kdrc.lowrank
+    import kdrc.kernels.lowrank
 
     def forbidden(*a, **k):
         raise AssertionError("evaluate must not fit or factorise")
 
     monkeypatch.setattr(ConditionalMeanEmbedding, "fit", forbidden)
-    monkeypatch.setattr(kdrc.lowrank, "factorize_kernel", forbidden)
+    monkeypatch.setattr(kdrc.kernels.lowrank, "factorize_kernel", forbidden)
     serial = kd.evaluate(solved, queries, block_size=250, scheduler="serial")
     before = _stats(client)
     on_dask = kd.evaluate(solved, queries, block_size=250, scheduler=client)

@@ -23,8 +23,8 @@ from kdrc import (
     sample_transitions,
     solve,
 )
-from kdrc.errors import InputError, NotFittedError, ShapeError
-from kdrc.groundtruth import grid_dp, monte_carlo
+from kdrc.core.errors import InputError, NotFittedError, ShapeError
+from kdrc.reference.groundtruth import grid_dp, monte_carlo
 
 GRID = np.linspace(18.0, 23.0, 35)[:, None]
 S = Box((19.0,), (22.0,))
@@ -239,7 +239,7 @@ def test_tied_robust_decisions_follow_the_nominal_q_value(fitted_sd05):
 
 
 def test_actions_closer_than_the_certified_gap_tie_and_go_to_the_nominal_best():
-    from kdrc.dp import _choose
+    from kdrc.control.backup import _choose
 
     W = np.array([[[0.5], [0.50005]]])  # (n, M, R): action 1 better by 5e-5
     nominal = np.array([[0.9, 0.1]])  # the nominal value prefers action 0

@@ -17,8 +17,8 @@ from kdrc import (
     mmd,
     sample_transitions,
 )
-from kdrc.embedding import _pair_gram, loo_scores, select_regularization
-from kdrc.errors import InputError, NotFittedError, ShapeError
+from kdrc.core.errors import InputError, NotFittedError, ShapeError
+from kdrc.embedding.cme import _pair_gram, loo_scores, select_regularization
 
 
 @settings(max_examples=30, deadline=None)
@@ -210,7 +210,7 @@ def test_pair_gram_blocks_match_direct():
 def test_rank_revealing_exact_path_matches_dense_cholesky():
     """The default factorisation is exact to its stated relative tolerance (1e-8)."""
     from kdrc import MMDBall, SafetyProblem, solve
-    from kdrc.problems import Box
+    from kdrc.core.problems import Box
 
     _, tr = _tcl_data(1500)
     k = StateActionKernel(Gaussian(100.0), CubicSpline(), "sum")

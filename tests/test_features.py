@@ -20,8 +20,8 @@ from kdrc import (
     sample_transitions,
     solve,
 )
-from kdrc.errors import InputError
-from kdrc.features import Nystrom, RandomFourier, approximation_from_dict, fit_feature_map
+from kdrc.core.errors import InputError
+from kdrc.kernels.features import Nystrom, RandomFourier, approximation_from_dict, fit_feature_map
 
 GRID = np.linspace(18, 23, 35)[:, None]
 PROBLEM = SafetyProblem(horizon=10, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))

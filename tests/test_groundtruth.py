@@ -15,8 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import integrate, special, stats
 
-from kdrc.errors import InputError, NotFittedError, ShapeError
-from kdrc.groundtruth import (
+from kdrc.core.errors import InputError, NotFittedError, ShapeError
+from kdrc.core.problems import Box, CostProblem, Predicate, ReachAvoidProblem, SafetyProblem
+from kdrc.reference.groundtruth import (
     GridDPResult,
     MonteCarloResult,
     _transition_matrices,
@@ -24,8 +25,7 @@ from kdrc.groundtruth import (
     grid_dp,
     monte_carlo,
 )
-from kdrc.problems import Box, CostProblem, Predicate, ReachAvoidProblem, SafetyProblem
-from kdrc.systems import TCL, AdditiveNoiseSystem
+from kdrc.reference.systems import TCL, AdditiveNoiseSystem
 
 S = Box((-1.0,), (1.0,))
 
@@ -505,7 +505,7 @@ def test_bad_monte_carlo_input_is_rejected():
 def _hermite_reference(cme, system, x, a, nodes: int):
     """‖ψ̂ − ψ‖² by Gauss–Hermite quadrature of both expectations (no closed form):
     E f(X⁺) over the true normal law of X⁺, on a tensor rule in the state dimensions."""
-    from kdrc.groundtruth import _marginals
+    from kdrc.reference.groundtruth import _marginals
 
     t, w = np.polynomial.hermite.hermgauss(nodes)
     d = cme.transitions_.state_dim
@@ -527,8 +527,8 @@ def _hermite_reference(cme, system, x, a, nodes: int):
 @pytest.mark.parametrize("dim", [1, 2])
 def test_embedding_error_matches_gauss_hermite_quadrature(dim):
     from kdrc import ConditionalMeanEmbedding, Delta, Gaussian, StateActionKernel
-    from kdrc.groundtruth import embedding_error
-    from kdrc.systems import DoubleIntegrator, sample_transitions
+    from kdrc.reference.groundtruth import embedding_error
+    from kdrc.reference.systems import DoubleIntegrator, sample_transitions
 
     if dim == 1:
         system = TCL(noise=stats.norm(0.1, 0.4))  # a noise mean is part of the law
@@ -554,8 +554,8 @@ def test_embedding_error_matches_gauss_hermite_quadrature(dim):
 
 def test_embedding_error_bad_input():
     from kdrc import ConditionalMeanEmbedding, Delta, Gaussian, Laplacian, StateActionKernel
-    from kdrc.groundtruth import embedding_error
-    from kdrc.systems import sample_transitions
+    from kdrc.reference.groundtruth import embedding_error
+    from kdrc.reference.systems import sample_transitions
 
     system = TCL(noise=stats.norm(0.0, 0.4))
     tr = sample_transitions(system, 60, lower=[19], upper=[22], seed=0)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from kdrc import TCL, Transitions, sample_transitions
-from kdrc.errors import DataError, ResultError
-from kdrc.io import (
+from kdrc.core.errors import DataError, ResultError
+from kdrc.io.tables import (
     atomic_write_text,
     file_sha256,
     read_transitions,

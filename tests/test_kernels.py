@@ -3,8 +3,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kdrc.errors import InputError, ShapeError
-from kdrc.kernels import (
+from kdrc.core.errors import InputError, ShapeError
+from kdrc.kernels.base import (
     CubicSpline,
     Delta,
     Gaussian,

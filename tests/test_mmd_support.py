@@ -1,4 +1,4 @@
-"""Tests of the exact MMD-ball solver on a finite support (kdrc._mmd_support)."""
+"""Tests of the exact MMD-ball solver on a finite support (kdrc.solvers.mmd_support)."""
 
 from __future__ import annotations
 
@@ -9,14 +9,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from kdrc._mmd_support import (
+from kdrc.core.errors import InputError, ShapeError
+from kdrc.kernels.base import Gaussian
+from kdrc.solvers.mmd_support import (
     SupportProblem,
     _factor_from_gram,
     pivoted_cholesky,
     support_worst_case,
 )
-from kdrc.errors import InputError, ShapeError
-from kdrc.kernels import Gaussian
 
 HAS_CVXPY = importlib.util.find_spec("cvxpy") is not None
 needs_cvxpy = pytest.mark.skipif(not HAS_CVXPY, reason="cvxpy is not installed")
@@ -304,7 +304,7 @@ def test_spd_system_solves_and_survives_bad_members():
     """The IPMs' factored Newton systems: exact on SPD members (vs numpy's LU
     solve, to round-off), a shifted factor on a PSD-singular or indefinite one,
     and a finite diagonal fallback on a non-finite one, without failing the batch."""
-    from kdrc._mmd_support import _SPDSystem
+    from kdrc.solvers.mmd_support import _SPDSystem
 
     rng = np.random.default_rng(3)
     s = 12

@@ -1,4 +1,4 @@
-"""Tests of the moment-based (Yang 2018) worst case on a finite support (kdrc._moment)."""
+"""Tests of the moment-based (Yang 2018) worst case on a finite support (kdrc.solvers.moment)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import importlib.util
 import numpy as np
 import pytest
 
-from kdrc._moment import moment_directions, moment_worst_case
-from kdrc.errors import InputError, ShapeError
+from kdrc.core.errors import InputError, ShapeError
+from kdrc.solvers.moment import moment_directions, moment_worst_case
 
 HAS_CVXPY = importlib.util.find_spec("cvxpy") is not None
 needs_cvxpy = pytest.mark.skipif(not HAS_CVXPY, reason="cvxpy is not installed")
@@ -192,7 +192,7 @@ def test_simplex_matches_highs(sense, seed, m, q, b, c, kw):
 
 
 def test_simplex_restoration_is_the_phase_one_lp():
-    from kdrc._moment import _phase1, _restoration_1d
+    from kdrc.solvers.moment import _phase1, _restoration_1d
 
     rng = np.random.default_rng(20)
     for _ in range(10):
@@ -210,7 +210,7 @@ def test_simplex_restoration_is_the_phase_one_lp():
 
 def test_simplex_many_queries_warm_start_and_units():
     # enough queries for the neighbour warm start (every 32nd, every 4th, the rest)
-    from kdrc._moment import MomentWarmStart
+    from kdrc.solvers.moment import MomentWarmStart
 
     Z, v, mean, var = _random_instance(30, 700, 500, step=True)
     mean = np.sort(mean)
@@ -271,7 +271,7 @@ def test_batch_and_tol_errors():
 
 def test_simplex_falls_back_to_highs(monkeypatch):
     # queries the vectorised simplex does not certify are solved by HiGHS, with a dual bound
-    import kdrc._moment as mom
+    import kdrc.solvers.moment as mom
 
     def broken(line, mh, S, bq, basis, pool, tol_rc, **kw):
         n = mh.size

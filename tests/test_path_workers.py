@@ -1,4 +1,4 @@
-"""The support path solver in worker processes (kdrc._path_workers).
+"""The support path solver in worker processes (kdrc.solvers.path_workers).
 
 The independent answer is the same path solved in this process: a worker runs the
 same calls in the same order on the same arrays, so its solutions must be equal.
@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kdrc._path_workers import PathWorkers
-from kdrc._support_path import SupportPath
-from kdrc.errors import InputError, NumericalError, ShapeError
+from kdrc.core.errors import InputError, NumericalError, ShapeError
+from kdrc.solvers.path_workers import PathWorkers
+from kdrc.solvers.support_path import SupportPath
 from test_support_path import _path_instance
 
 
@@ -110,7 +110,7 @@ def test_two_paths_in_one_process_answer_in_any_order(workers):
 def test_a_freed_handle_frees_its_path_in_the_worker(workers):
     import gc
 
-    from kdrc.ambiguity import _PathHandle
+    from kdrc.ambiguity.sets import _PathHandle
 
     _z, xq, beta, F, v = _path_instance()
     pool = workers(1)

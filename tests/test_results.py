@@ -26,9 +26,9 @@ from kdrc import (
     save_result,
     solve,
 )
-from kdrc.errors import ResultError
-from kdrc.plots import new_figure, plot_policy, plot_values
-from kdrc.results import MANIFEST, OWN_FILES, values_table
+from kdrc.control.store import MANIFEST, OWN_FILES, values_table
+from kdrc.core.errors import ResultError
+from kdrc.io.plots import new_figure, plot_policy, plot_values
 
 GRID = np.linspace(18.0, 23.0, 15)[:, None]
 PROBLEM = SafetyProblem(horizon=6, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
@@ -146,12 +146,12 @@ def test_unwritable_destinations(result, tmp_path):
 
 
 def test_interrupted_save_leaves_nothing_loadable(result, tmp_path, monkeypatch):
-    import kdrc.plots
+    import kdrc.io.plots
 
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(kdrc.plots, "save_result_figures", boom)
+    monkeypatch.setattr(kdrc.io.plots, "save_result_figures", boom)
     with pytest.raises(KeyboardInterrupt):
         save_result(result, tmp_path / "r")
     assert _files(tmp_path) == []  # neither the folder nor a temporary one
@@ -161,7 +161,7 @@ def test_interrupted_save_leaves_nothing_loadable(result, tmp_path, monkeypatch)
     d = save_result(result, tmp_path / "r")
     (d / "mine.txt").write_text("keep")
     before = {p.name: p.read_bytes() for p in d.iterdir()}
-    monkeypatch.setattr(kdrc.plots, "save_result_figures", boom)
+    monkeypatch.setattr(kdrc.io.plots, "save_result_figures", boom)
     with pytest.raises(KeyboardInterrupt):
         save_result(result, d, force=True)
     assert {p.name: p.read_bytes() for p in d.iterdir()} == before

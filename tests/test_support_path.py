@@ -1,4 +1,4 @@
-"""Tests of the path solver of the support ball (kdrc._support_path).
+"""Tests of the path solver of the support ball (kdrc.solvers.support_path).
 
 Independent answers: cvxpy + Clarabel on each query (a general conic solver),
 and the per-query column generation of :class:`SupportProblem` at a tight
@@ -14,10 +14,10 @@ import itertools
 import numpy as np
 import pytest
 
-from kdrc._mmd_support import SupportProblem, pivoted_cholesky
-from kdrc._support_path import SupportPath
-from kdrc.errors import InputError, ShapeError
-from kdrc.kernels import Gaussian
+from kdrc.core.errors import InputError, ShapeError
+from kdrc.kernels.base import Gaussian
+from kdrc.solvers.mmd_support import SupportProblem, pivoted_cholesky
+from kdrc.solvers.support_path import SupportPath
 
 HAS_CVXPY = importlib.util.find_spec("cvxpy") is not None
 needs_cvxpy = pytest.mark.skipif(not HAS_CVXPY, reason="cvxpy is not installed")

@@ -22,9 +22,9 @@ from kdrc import (
     sample_transitions,
     solve,
 )
-from kdrc.errors import InputError, ShapeError
-from kdrc.groundtruth import grid_dp, grid_dp_nd, monte_carlo, tensor_grid
-from kdrc.systems import (
+from kdrc.core.errors import InputError, ShapeError
+from kdrc.reference.groundtruth import grid_dp, grid_dp_nd, monte_carlo, tensor_grid
+from kdrc.reference.systems import (
     CWH,
     SYSTEMS,
     DiagonalGaussian,

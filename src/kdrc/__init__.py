@@ -1,56 +1,88 @@
 """kdrc — kernel distributionally robust control.
 
 Learn a transition law from recorded transitions as a kernel conditional mean
-embedding, surround it with an MMD ambiguity set and run distributionally
-robust dynamic programming for safety, reach-avoid and cost problems.
+embedding, surround it with an ambiguity set and run distributionally robust
+dynamic programming for safety, reach-avoid and cost problems.
+
+The package is layered; each subpackage imports only those below it:
+
+``cli`` → ``experiments`` → ``pipeline`` / ``distributed`` → ``control`` →
+``config`` → ``io`` → ``ambiguity`` → ``embedding`` → ``reference`` / ``solvers`` →
+``kernels`` → ``core``.
+
+``import kdrc`` imports none of them: the names below are loaded on first use,
+so the command line and worker processes start quickly.
 """
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+import importlib
+from typing import TYPE_CHECKING, Any
 
-from .ambiguity import MMDBall, Nominal
-from .config import Config, load_config, solve_config
-from .data import Transitions
-from .dp import DPResult, solve
-from .embedding import ConditionalMeanEmbedding, mean_embedding, mmd
-from .errors import (
-    ConfigError,
-    DataError,
-    InputError,
-    KdrcError,
-    NotFittedError,
-    NumericalError,
-    ResultError,
-    ShapeError,
-)
-from .features import Nystrom, RandomFourier
-from .groundtruth import embedding_error, grid_dp, grid_dp_nd, monte_carlo, tensor_grid
-from .io import read_transitions, write_transitions_csv
-from .kernels import (
-    CubicSpline,
-    Delta,
-    Gaussian,
-    Laplacian,
-    Matern32,
-    Matern52,
-    StateActionKernel,
-)
-from .problems import Box, CostProblem, Predicate, QuadraticCost, ReachAvoidProblem, SafetyProblem
-from .results import load_result, results_equal, save_result
-from .rkhs import RKHSNorm
-from .systems import (
-    CWH,
-    SYSTEMS,
-    TCL,
-    AdditiveNoiseSystem,
-    DiagonalGaussian,
-    DoubleIntegrator,
-    SystemSpec,
-    TransitionSampler,
-    authors_tcl_noise,
-    sample_transitions,
-)
+from kdrc._version import __version__
+
+#: public name -> the module that defines it
+_EXPORTS: dict[str, str] = {
+    **dict.fromkeys(
+        (
+            "ConfigError",
+            "DataError",
+            "InputError",
+            "KdrcError",
+            "NotFittedError",
+            "NumericalError",
+            "ResultError",
+            "ShapeError",
+        ),
+        "kdrc.core.errors",
+    ),
+    **dict.fromkeys(
+        ("Box", "CostProblem", "Predicate", "QuadraticCost", "ReachAvoidProblem", "SafetyProblem"),
+        "kdrc.core.problems",
+    ),
+    "Transitions": "kdrc.core.transitions",
+    **dict.fromkeys(
+        (
+            "CubicSpline",
+            "Delta",
+            "Gaussian",
+            "Laplacian",
+            "Matern32",
+            "Matern52",
+            "StateActionKernel",
+        ),
+        "kdrc.kernels.base",
+    ),
+    **dict.fromkeys(("Nystrom", "RandomFourier"), "kdrc.kernels.features"),
+    **dict.fromkeys(("ConditionalMeanEmbedding", "mean_embedding", "mmd"), "kdrc.embedding.cme"),
+    "RKHSNorm": "kdrc.embedding.rkhs",
+    **dict.fromkeys(("MMDBall", "MMDSupport", "Moment", "Nominal"), "kdrc.ambiguity.sets"),
+    **dict.fromkeys(("DPResult", "solve"), "kdrc.control.dp"),
+    "load_result": "kdrc.control.result",
+    **dict.fromkeys(("results_equal", "save_result"), "kdrc.control.store"),
+    **dict.fromkeys(("Config", "load_config"), "kdrc.config.schema"),
+    "solve_config": "kdrc.pipeline",
+    **dict.fromkeys(("read_transitions", "write_transitions_csv"), "kdrc.io.tables"),
+    **dict.fromkeys(
+        ("embedding_error", "grid_dp", "grid_dp_nd", "monte_carlo", "tensor_grid"),
+        "kdrc.reference.groundtruth",
+    ),
+    **dict.fromkeys(
+        (
+            "CWH",
+            "SYSTEMS",
+            "TCL",
+            "AdditiveNoiseSystem",
+            "DiagonalGaussian",
+            "DoubleIntegrator",
+            "SystemSpec",
+            "TransitionSampler",
+            "authors_tcl_noise",
+            "sample_transitions",
+        ),
+        "kdrc.reference.systems",
+    ),
+}
 
 __all__ = [
     "CWH",
@@ -73,8 +105,10 @@ __all__ = [
     "KdrcError",
     "Laplacian",
     "MMDBall",
+    "MMDSupport",
     "Matern32",
     "Matern52",
+    "Moment",
     "Nominal",
     "NotFittedError",
     "NumericalError",
@@ -110,3 +144,76 @@ __all__ = [
     "tensor_grid",
     "write_transitions_csv",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'kdrc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
+
+
+if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
+    from kdrc.ambiguity.sets import MMDBall, MMDSupport, Moment, Nominal
+    from kdrc.config.schema import Config, load_config
+    from kdrc.control.dp import DPResult, solve
+    from kdrc.control.result import load_result
+    from kdrc.control.store import results_equal, save_result
+    from kdrc.core.errors import (
+        ConfigError,
+        DataError,
+        InputError,
+        KdrcError,
+        NotFittedError,
+        NumericalError,
+        ResultError,
+        ShapeError,
+    )
+    from kdrc.core.problems import (
+        Box,
+        CostProblem,
+        Predicate,
+        QuadraticCost,
+        ReachAvoidProblem,
+        SafetyProblem,
+    )
+    from kdrc.core.transitions import Transitions
+    from kdrc.embedding.cme import ConditionalMeanEmbedding, mean_embedding, mmd
+    from kdrc.embedding.rkhs import RKHSNorm
+    from kdrc.io.tables import read_transitions, write_transitions_csv
+    from kdrc.kernels.base import (
+        CubicSpline,
+        Delta,
+        Gaussian,
+        Laplacian,
+        Matern32,
+        Matern52,
+        StateActionKernel,
+    )
+    from kdrc.kernels.features import Nystrom, RandomFourier
+    from kdrc.pipeline import solve_config
+    from kdrc.reference.groundtruth import (
+        embedding_error,
+        grid_dp,
+        grid_dp_nd,
+        monte_carlo,
+        tensor_grid,
+    )
+    from kdrc.reference.systems import (
+        CWH,
+        SYSTEMS,
+        TCL,
+        AdditiveNoiseSystem,
+        DiagonalGaussian,
+        DoubleIntegrator,
+        SystemSpec,
+        TransitionSampler,
+        authors_tcl_noise,
+        sample_transitions,
+    )

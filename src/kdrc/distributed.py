@@ -6,7 +6,7 @@ Two jobs run as dask tasks:
   each configuration one task that fits the embedding once and solves every
   radius in one pass; the result is a tidy table (a list of dicts, one row per
   configuration and radius).
-* :func:`evaluate` -- values and policy of a solved :class:`~kdrc.dp.DPResult`
+* :func:`evaluate` -- values and policy of a solved :class:`~kdrc.control.dp.DPResult`
   at a large set of query states, one task per block of queries.  The fitted
   embedding (its Cholesky or low-rank factor, and the RKHS-norm factor of the
   ambiguity set) is computed once, in the calling process, and scattered to
@@ -58,14 +58,14 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from ._validation import as_matrix
-from .ambiguity import MMDBall, Nominal
-from .data import Transitions
-from .dp import DPResult, solve
-from .embedding import ConditionalMeanEmbedding
-from .errors import InputError, KdrcError, ShapeError
-from .kernels import Delta, Gaussian, StateActionKernel
-from .problems import Problem
+from kdrc.ambiguity.sets import MMDBall, Nominal
+from kdrc.control.dp import DPResult, solve
+from kdrc.core.errors import InputError, KdrcError, ShapeError
+from kdrc.core.problems import Problem
+from kdrc.core.transitions import Transitions
+from kdrc.core.validation import as_matrix
+from kdrc.embedding.cme import ConditionalMeanEmbedding
+from kdrc.kernels.base import Delta, Gaussian, StateActionKernel
 
 __all__ = [
     "BLAS_ENV",
@@ -348,8 +348,8 @@ def sweep(
 
     The grid is data sets (or data seeds) × ``regularizations`` × ``gammas``;
     each configuration is one task that fits the embedding once and solves all
-    ``radii`` in one pass (radius 0 alone: :class:`~kdrc.ambiguity.Nominal`,
-    else :class:`~kdrc.ambiguity.MMDBall`).  Fixed data sets are scattered to
+    ``radii`` in one pass (radius 0 alone: :class:`~kdrc.ambiguity.sets.Nominal`,
+    else :class:`~kdrc.ambiguity.sets.MMDBall`).  Fixed data sets are scattered to
     the workers once; a data factory runs inside the task.
 
     Parameters
@@ -373,7 +373,7 @@ def sweep(
         Seeds passed to a callable ``data`` (required with one, not allowed
         otherwise).
     kernel, convention, normalize, bandwidth, selection_subsample
-        Passed to :class:`~kdrc.embedding.ConditionalMeanEmbedding`.
+        Passed to :class:`~kdrc.embedding.cme.ConditionalMeanEmbedding`.
     points : (G, d) array, optional
         Output points; the table holds the stage-0 values and policy there.
     reference : (G,) array, optional

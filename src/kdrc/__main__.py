@@ -1,0 +1,5 @@
+"""``python -m kdrc``: the command line."""
+
+from kdrc.cli.app import main
+
+main()

@@ -1,0 +1,180 @@
+"""The result of a robust DP: a record that evaluates, saves, loads and plots itself."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kdrc.ambiguity.sets import AmbiguitySet, BoundAmbiguity
+from kdrc.control.backup import _nominal_q, _release, bellman_step, stage_terms, terminal_values
+from kdrc.control.store import read_result, results_equal, save_result
+from kdrc.core.errors import InputError
+from kdrc.core.problems import Problem
+from kdrc.core.validation import as_matrix
+from kdrc.embedding.cme import ConditionalMeanEmbedding
+from kdrc.io.plots import plot_policy, plot_values
+
+__all__ = ["DPResult", "load_result"]
+
+
+@dataclass(frozen=True, eq=False)
+class DPResult:
+    """Values and policy of a robust DP, at the data's next states and output points.
+
+    Attributes
+    ----------
+    problem, ambiguity, cme
+        What was solved (specifications and the fitted embedding).
+    radii : tuple of float
+    sample_values : (N + 1, m, R) array
+        Values at the data's next states for each stage and radius.
+    points : (G, d) array
+        Output points (may be empty).
+    values : (R, N + 1, G) array
+        Values at the output points.
+    policy_index : (R, N, G) int array
+        Index into ``problem.actions`` of the policy at the output points.
+    support_values : (N + 1, k, R) array or None
+        Values at an ambiguity set's own support points (an mmd-support grid).
+    tiebreak_values : (N + 1, m) array or None
+        Nominal values at the data's next states; robust decisions that tie are
+        broken by the nominal Q-value (robust sets only).
+    """
+
+    problem: Problem
+    ambiguity: AmbiguitySet
+    cme: ConditionalMeanEmbedding
+    radii: tuple[float, ...]
+    sample_values: np.ndarray
+    points: np.ndarray
+    values: np.ndarray
+    policy_index: np.ndarray
+    bound: BoundAmbiguity
+    metadata: dict = field(default_factory=dict)
+    support_values: np.ndarray | None = None
+    tiebreak_values: np.ndarray | None = None
+
+    @property
+    def horizon(self) -> int:
+        return self.problem.horizon
+
+    def _radius_index(self, radius: float | None, index: int | None) -> int:
+        if index is not None:
+            if not 0 <= index < len(self.radii):
+                raise InputError(f"radius index {index} out of range 0..{len(self.radii) - 1}")
+            return index
+        if radius is None:
+            return 0
+        hits = [i for i, r in enumerate(self.radii) if np.isclose(r, radius)]
+        if not hits:
+            raise InputError(f"radius {radius} was not solved; solved radii: {list(self.radii)}")
+        return hits[0]
+
+    def evaluate(
+        self, states, stage: int = 0, *, max_bytes: int = 256 * 2**20
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Values and policy indices at ``states`` and ``stage``, all radii at once.
+
+        The query Gram is built in row blocks of at most ``max_bytes``, so any
+        number of states can be evaluated in bounded memory.
+
+        Returns
+        -------
+        values : (n, R) array
+        policy_index : (n, R) int array (zeros at the terminal stage)
+        """
+        N = self.horizon
+        if isinstance(stage, bool) or int(stage) != stage or not 0 <= stage <= N:
+            raise InputError(f"stage must be an integer in 0..{N}, got {stage!r}")
+        X = as_matrix(states, "states", self.cme.transitions_.state_dim)
+        terms = stage_terms(self.problem, X)
+        R = len(self.radii)
+        if stage == N:
+            v = terminal_values(self.problem, X, terms)
+            return np.repeat(v[:, None], R, 1), np.zeros((X.shape[0], R), dtype=np.int64)
+        vals = np.empty((X.shape[0], R))
+        idx = np.empty((X.shape[0], R), dtype=np.int64)
+        per_row = max(1, self.cme.query_bytes(1))
+        step = max(1, int(max_bytes // per_row))
+        try:
+            for start in range(0, X.shape[0], step):
+                sl = slice(start, min(start + step, X.shape[0]))
+                sub_terms = terms.rows(sl)
+                gram = self.cme.query_gram(X[sl])
+                qn = None
+                if self.tiebreak_values is not None:
+                    _, qn = _nominal_q(
+                        self.problem,
+                        self.cme,
+                        self.tiebreak_values[stage + 1],
+                        gram,
+                        self.problem.action_array,
+                        sub_terms,
+                    )
+                vals[sl], idx[sl] = bellman_step(
+                    self.problem,
+                    self.bound,
+                    self.sample_values[stage + 1],
+                    gram,
+                    self.problem.action_array,
+                    sub_terms,
+                    extra_values=None
+                    if self.support_values is None
+                    else self.support_values[stage + 1],
+                    tiebreak=qn,
+                )
+        finally:
+            _release(self.bound)
+        return vals, idx
+
+    def value(self, states, stage: int = 0, *, radius: float | None = None) -> np.ndarray:
+        """Value at ``states`` and ``stage``: (n, R), or (n,) for one ``radius``."""
+        vals, _ = self.evaluate(states, stage)
+        return vals if radius is None else vals[:, self._radius_index(radius, None)]
+
+    def policy(
+        self, stage: int, states, *, radius: float | None = None, radius_index: int | None = None
+    ) -> np.ndarray:
+        """Actions of the Markov deterministic policy at ``stage`` (0..N-1): (n, p)."""
+        if not 0 <= int(stage) < self.horizon:
+            raise InputError(f"policy stage must be in 0..{self.horizon - 1}, got {stage!r}")
+        _, idx = self.evaluate(states, stage)
+        return self.problem.action_array[idx[:, self._radius_index(radius, radius_index)]]
+
+    # -- persistence and figures (implemented in kdrc.control.store and kdrc.io.plots)
+    def save(self, directory, *, force: bool = False, **kwargs):
+        """Write this result to ``directory`` atomically (see :mod:`kdrc.control.store`)."""
+        return save_result(self, directory, force=force, **kwargs)
+
+    def plot(self, ax=None, **kwargs):
+        """Value function at the output points, one curve per radius (see :mod:`kdrc.io.plots`)."""
+        return plot_values(self, ax=ax, **kwargs)
+
+    def plot_policy(self, ax=None, **kwargs):
+        """Policy at the output points over stages (see :mod:`kdrc.io.plots`)."""
+        return plot_policy(self, ax=ax, **kwargs)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, DPResult) and results_equal(self, other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def policy_fn(self, radius: float | None = None) -> Callable[[int, np.ndarray], np.ndarray]:
+        """The policy as a callable ``(stage, states) -> actions`` (for rollouts)."""
+        r = self._radius_index(radius, None)
+        return lambda stage, states: self.policy(stage, states, radius_index=r)
+
+
+def load_result(directory) -> DPResult:
+    """Load a result saved by :meth:`DPResult.save`; it compares equal to the saved one.
+
+    See :func:`kdrc.control.store.read_result` for what is checked and rebuilt.
+
+    Raises
+    ------
+    ResultError
+        The folder is missing, incomplete, damaged or of another format.
+    """
+    return DPResult(**read_result(directory))

@@ -1,0 +1,632 @@
+"""Saving and loading solved problems (a folder per result), atomically.
+
+:func:`save_result` writes a :class:`~kdrc.control.dp.DPResult` into a folder:
+
+``values.csv``
+    Tidy table, one row per (radius, stage, grid point): ``radius``, ``stage``
+    (0 is the initial stage), the state columns, ``value``, then the action
+    columns holding the policy's action there (empty at the terminal stage,
+    where no decision is taken).
+``result.npz``
+    Every array (values, policy, points, radii, values at the data's next
+    states, the transitions) and, as JSON in the array ``spec``, the resolved
+    problem, so the file describes itself.
+``problem.toml``
+    The resolved problem file (defaults filled in, e.g. the λ that ``auto``
+    chose); ``kdrc solve`` on it gives the same result.
+``metadata.json``
+    Package version, time, seed, SHA-256 of the data file, run times, the
+    command line and the resolved config.
+``value_function.png``, ``policy.png``
+    Figures (for 1-D and 2-D states).
+``transitions.csv``
+    Only when the result did not come from a data file (Python API).
+``manifest.json``
+    Written last: the format and the SHA-256 of every other file.
+
+The folder is written next to its destination under a temporary name and
+renamed into place, so an interrupted save leaves nothing that
+:func:`load_result` accepts (it requires the manifest and checks every
+hash).  An existing non-empty folder is refused unless ``force``; with
+``force`` only kdrc's own file names are written or replaced, and nothing
+else there is touched.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kdrc._version import __version__
+from kdrc.config.schema import (
+    Config,
+    config_from_result,
+    config_to_dict,
+    config_to_toml,
+    parse_config,
+    resolve_config,
+    resolved_ambiguity,
+)
+from kdrc.core.errors import KdrcError, ResultError
+from kdrc.core.provenance import run_metadata
+from kdrc.core.transitions import Transitions
+from kdrc.io.tables import _umask, atomic_write_text, file_sha256, table_csv, write_transitions_csv
+from kdrc.kernels.base import kernel_from_dict, kernel_to_dict
+
+__all__ = [
+    "MANIFEST",
+    "OWN_FILES",
+    "Staging",
+    "check_output_dir",
+    "read_result",
+    "results_equal",
+    "save_result",
+    "values_table",
+]
+
+FORMAT = "kdrc-result"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+#: Names kdrc writes in a result folder (the only ones ``force`` replaces).
+OWN_FILES = (
+    "values.csv",
+    "result.npz",
+    "problem.toml",
+    "metadata.json",
+    "value_function.png",
+    "policy.png",
+    "transitions.csv",
+    "validation.csv",
+    "validation.json",
+    "validation.png",
+    MANIFEST,
+)
+_TMP_MARK = ".kdrc-tmp-"
+
+
+# ---------------------------------------------------------------- the folder
+
+
+def _nearest_existing(p: Path) -> Path:
+    q = p
+    while not q.exists() and q != q.parent:
+        q = q.parent
+    return q
+
+
+def check_output_dir(directory: str | os.PathLike, force: bool = False) -> Path:
+    """Check that a result can be written to ``directory``; return it as an absolute path.
+
+    Raises
+    ------
+    ResultError
+        ``directory`` exists and is not a folder, or is a non-empty folder
+        and ``force`` is False, or it cannot be created or written.
+    """
+    p = Path(os.path.abspath(os.path.expanduser(directory)))
+    if p.exists():
+        if not p.is_dir():
+            raise ResultError(f"{directory}: exists and is not a folder")
+        if any(p.iterdir()) and not force:
+            raise ResultError(
+                f"{directory}: folder exists and is not empty; use --force (force=True) to "
+                "write kdrc's files there (nothing else is deleted or changed)"
+            )
+        probe = p
+    else:
+        probe = _nearest_existing(p.parent)
+        if not probe.is_dir():
+            raise ResultError(f"{directory}: cannot create it: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ResultError(f"{directory}: cannot write there: {probe} is not writable")
+    return p
+
+
+class Staging:
+    """A temporary folder next to a destination, renamed (or merged) into it at the end.
+
+    Use as a context manager::
+
+        with Staging(directory, force) as tmp:
+            ...write files into tmp...
+        # committed here; on an exception the temporary folder is removed
+
+    Manifests (``manifest.json``) are moved last, and any manifest of a
+    result being replaced is removed first, so an interrupted commit leaves
+    no folder that :func:`load_result` accepts.
+    """
+
+    def __init__(self, directory: str | os.PathLike, force: bool = False):
+        self.final = check_output_dir(directory, force)
+        self.force = force
+        self.path: Path | None = None
+
+    def __enter__(self) -> Path:
+        # next to the destination, or inside it when it exists (same file system either way)
+        parent = self.final if self.final.is_dir() else self.final.parent
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            self.path = Path(tempfile.mkdtemp(prefix=f".{self.final.name}{_TMP_MARK}", dir=parent))
+            os.chmod(self.path, 0o777 & ~_umask())  # mkdtemp makes 0700
+        except OSError as exc:
+            raise ResultError(f"{self.final}: cannot write there: {exc.strerror or exc}") from None
+        return self.path
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.abort()
+            return
+        try:
+            self.commit()
+        except BaseException:
+            self.abort()
+            raise
+
+    def abort(self) -> None:
+        if self.path is not None and self.path.exists():
+            shutil.rmtree(self.path, ignore_errors=True)
+        self.path = None
+
+    def commit(self) -> Path:
+        tmp, final = self.path, self.final
+        assert tmp is not None
+        try:
+            if not final.exists():
+                os.rename(tmp, final)
+                self.path = None
+                return final
+            # an existing folder (empty, or non-empty with force) is kept, so that its
+            # permissions, and a shell sitting in it, stay as they are; files move in
+            if any(p != tmp for p in final.iterdir()) and not self.force:  # filled meanwhile
+                raise ResultError(f"{final}: folder exists and is not empty; use --force")
+            _check_merge(tmp, final)
+            _merge(tmp, final)
+        except OSError as exc:
+            raise ResultError(f"{final}: cannot write: {exc.strerror or exc}") from None
+        shutil.rmtree(tmp, ignore_errors=True)
+        self.path = None
+        return final
+
+
+def _walk(src: Path) -> Iterator[Path]:
+    for p in sorted(src.rglob("*")):
+        yield p.relative_to(src)
+
+
+def _check_merge(src: Path, dst: Path) -> None:
+    for rel in _walk(src):
+        s, d = src / rel, dst / rel
+        if d.exists() and s.is_dir() != d.is_dir():
+            kind = "a folder" if d.is_dir() else "a file"
+            raise ResultError(f"{d}: is {kind} of yours; kdrc would replace it, so it stops here")
+
+
+def _merge(src: Path, dst: Path) -> None:
+    rels = list(_walk(src))
+    manifests = [r for r in rels if r.name == MANIFEST]
+    for r in manifests:  # invalidate what is being replaced first
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(dst / r)
+    for r in rels:
+        s, d = src / r, dst / r
+        if s.is_dir():
+            d.mkdir(exist_ok=True)
+        elif r.name != MANIFEST:
+            os.replace(s, d)
+    for r in manifests:
+        os.replace(src / r, dst / r)
+
+
+# ------------------------------------------------------------------ writing
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, np.bool_ | bool):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating | float):
+        f = float(v)
+        return f if math.isfinite(f) else str(f)
+    if isinstance(v, Path):
+        return str(v)
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return _jsonable(dataclasses.asdict(v))
+    if v is None or isinstance(v, str | int):
+        return v
+    return repr(v)
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(_jsonable(obj), indent=2, ensure_ascii=False) + "\n"
+
+
+def values_table(result) -> tuple[list[str], list[list]]:
+    """Header and rows of ``values.csv`` (see the module docstring)."""
+    tr = result.cme.transitions_
+    acts = result.problem.action_array
+    header = ["radius", "stage", *tr.state_names, "value", *tr.action_names]
+    rows = []
+    R, N1, G = result.values.shape
+    P = result.points
+    empty = [None] * acts.shape[1]
+    for r in range(R):
+        for k in range(N1):
+            a = acts[result.policy_index[r, k]] if k < N1 - 1 else None
+            for g in range(G):
+                rows.append(
+                    [
+                        result.radii[r],
+                        k,
+                        *P[g].tolist(),
+                        result.values[r, k, g],
+                        *(a[g].tolist() if a is not None else empty),
+                    ]
+                )
+    return header, rows
+
+
+def _embedding_info(cme) -> dict:
+    sel = getattr(cme, "selection_", None)
+    return {
+        "kernel": {
+            "state": kernel_to_dict(cme.kernel_.state),
+            "action": kernel_to_dict(cme.kernel_.action),
+            "combine": cme.kernel_.combine,
+        },
+        "output_kernel": kernel_to_dict(cme.output_kernel_),
+        "regularization": float(cme.regularization_),
+        "lambda_eff": float(cme.lambda_eff_),
+        "convention": cme.convention,
+        "normalize": bool(cme.normalize),
+        "jitter": float(getattr(cme, "jitter_", 0.0)),
+        "selection": None if sel is None else _jsonable(sel),
+        "approximation": (
+            None
+            if getattr(cme, "approximation", None) is None
+            else _jsonable(dataclasses.asdict(cme.approximation))
+        ),
+        "factorization": getattr(cme, "factorization", None),
+        "rank": None if getattr(cme, "rank_", None) is None else int(cme.rank_),
+    }
+
+
+def save_result(
+    result,
+    directory: str | os.PathLike,
+    *,
+    force: bool = False,
+    config: Config | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    plots: bool = True,
+) -> Path:
+    """Write a result into ``directory`` atomically (see the module docstring).
+
+    Parameters
+    ----------
+    result : DPResult
+    directory : path-like
+        Created (with its parents) if needed.
+    force : bool
+        Write into an existing non-empty folder, replacing only kdrc's own
+        files (:data:`OWN_FILES`); nothing else there is deleted or changed.
+    config : Config, optional
+        The problem file the result was solved from (its data path is kept);
+        by default the problem is described from the result itself and the
+        transitions are written to ``transitions.csv``.
+    metadata : mapping, optional
+        Extra entries for ``metadata.json`` (command line, run times, ...).
+    plots : bool
+        Write ``value_function.png`` and ``policy.png``.
+
+    Returns
+    -------
+    Path
+        The result folder.
+
+    Raises
+    ------
+    ResultError
+        The folder is not empty (without ``force``) or cannot be written, or
+        the problem cannot be described in a problem file (custom Python
+        costs or sets).
+    """
+    t0 = time.perf_counter()
+    resolved = resolve_config(config, result) if config is not None else config_from_result(result)
+    tr: Transitions = result.cme.transitions_
+    staging = Staging(directory, force)
+    final = staging.final
+    with staging as tmp:
+        files: list[str] = []
+        data_path = resolved.data.path
+        if data_path is None:
+            write_transitions_csv(
+                tr, tmp / "transitions.csv", next_state_names=resolved.data.next_state
+            )
+            files.append("transitions.csv")
+            resolved = dataclasses.replace(
+                resolved, data=dataclasses.replace(resolved.data, path=tmp / "transitions.csv")
+            )
+        cfg_dict = config_to_dict(resolved, relative_to=tmp)
+
+        header, rows = values_table(result)
+        atomic_write_text(tmp / "values.csv", table_csv(header, rows))
+        files.append("values.csv")
+
+        spec = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "kdrc_version": __version__,
+            "config": cfg_dict,
+            "state_names": list(tr.state_names),
+            "action_names": list(tr.action_names),
+            "next_state_names": list(resolved.data.next_state),
+            "embedding": _embedding_info(result.cme),
+        }
+        arrays = {
+            "values": result.values,
+            "policy_index": result.policy_index,
+            "points": result.points,
+            "radii": np.asarray(result.radii, dtype=float),
+            "sample_values": result.sample_values,
+            **(
+                {"support_values": result.support_values}
+                if result.support_values is not None
+                else {}
+            ),
+            **(
+                {"tiebreak_values": result.tiebreak_values}
+                if result.tiebreak_values is not None
+                else {}
+            ),
+            "states": tr.states,
+            "actions": tr.actions,
+            "next_states": tr.next_states,
+            "spec": np.asarray(json.dumps(_jsonable(spec))),
+        }
+        try:
+            with open(tmp / "result.npz", "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+        except OSError as exc:
+            raise ResultError(f"{final}: cannot write result.npz: {exc.strerror}") from None
+        files.append("result.npz")
+
+        atomic_write_text(tmp / "problem.toml", config_to_toml(resolved, relative_to=tmp))
+        files.append("problem.toml")
+
+        if plots and result.points.size and result.points.shape[1] <= 2:
+            from kdrc.io.plots import save_result_figures
+
+            files.extend(save_result_figures(result, tmp))
+
+        meta = dict(result.metadata)
+        stamp = run_metadata()
+        saved = stamp.pop("created")  # "created" stays the solve's own time
+        meta.update(
+            stamp,
+            saved=saved,
+            seed=int(result.cme.seed),
+            embedding=_embedding_info(result.cme),
+            config=cfg_dict,
+        )
+        if data_path is not None and Path(data_path).is_file():
+            meta.setdefault("data_file", str(data_path))
+            meta["data_sha256"] = file_sha256(data_path)
+        points_file = resolved.output.file
+        if points_file is not None and Path(points_file).is_file():
+            meta["points_file"] = str(points_file)
+            meta["points_sha256"] = file_sha256(points_file)
+        if metadata:
+            meta.update(metadata)
+        meta["save_seconds"] = round(time.perf_counter() - t0, 3)
+        atomic_write_text(tmp / "metadata.json", _dumps(meta))
+        files.append("metadata.json")
+
+        manifest = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "kdrc_version": __version__,
+            "created": meta["saved"],
+            "files": {f: file_sha256(tmp / f) for f in files},
+        }
+        atomic_write_text(tmp / MANIFEST, _dumps(manifest))
+    return final
+
+
+# ------------------------------------------------------------------ loading
+
+
+def read_manifest(directory: str | os.PathLike, *, check_hashes: bool = True) -> dict:
+    """The manifest of a complete result folder, after checking every listed file.
+
+    Raises
+    ------
+    ResultError
+        No such folder, no manifest (an interrupted save, or not a result
+        folder), another format, or a file missing or changed.
+    """
+    d = Path(directory)
+    if not d.is_dir():
+        raise ResultError(f"{directory}: no such result folder")
+    mpath = d / MANIFEST
+    if not mpath.is_file():
+        raise ResultError(
+            f"{directory}: not a complete kdrc result (no {MANIFEST}: the save did not finish, "
+            "or this is not a result folder)"
+        )
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ResultError(f"{mpath}: unreadable manifest: {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        fmt = manifest.get("format") if isinstance(manifest, dict) else None
+        raise ResultError(f"{directory}: not a kdrc result folder (format {fmt!r})")
+    if manifest.get("version") != FORMAT_VERSION:
+        raise ResultError(
+            f"{directory}: result format version {manifest.get('version')!r}, this kdrc reads "
+            f"version {FORMAT_VERSION}"
+        )
+    files = manifest.get("files")
+    if not isinstance(files, dict) or "result.npz" not in files:
+        raise ResultError(f"{mpath}: the manifest lists no result.npz")
+    for name, digest in files.items():
+        p = d / name
+        if not p.is_file():
+            raise ResultError(f"{directory}: incomplete result: {name} is missing")
+        if check_hashes and file_sha256(p) != digest:
+            raise ResultError(f"{directory}: {name} was changed or damaged since it was saved")
+    return manifest
+
+
+def read_result(directory: str | os.PathLike) -> dict[str, Any]:
+    """The fields of a result saved by :func:`save_result` (``DPResult(**fields)``).
+
+    The embedding is refitted from the saved transitions and the resolved
+    problem (the kernel and λ that were used, so no selection runs again:
+    its outcome is in ``metadata["embedding"]["selection"]``), and
+    :meth:`~kdrc.control.dp.DPResult.policy` and :meth:`~kdrc.control.dp.DPResult.value`
+    work at any state.
+
+    Raises
+    ------
+    ResultError
+        The folder is missing, incomplete, damaged or of another format.
+    """
+    d = Path(directory)
+    read_manifest(d)
+    try:
+        with np.load(d / "result.npz", allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        spec = json.loads(str(arrays["spec"]))
+    except (OSError, ValueError, KeyError) as exc:
+        raise ResultError(f"{d / 'result.npz'}: unreadable: {exc}") from None
+    if spec.get("format") != FORMAT:
+        raise ResultError(f"{d / 'result.npz'}: not a kdrc result")
+    try:
+        cfg = parse_config(spec["config"], base_dir=d, source=str(d / "result.npz"))
+        tr = Transitions(
+            arrays["states"],
+            arrays["actions"],
+            arrays["next_states"],
+            tuple(spec["state_names"]),
+            tuple(spec["action_names"]),
+        )
+        cme = cfg.build_embedding(tr).fit(tr)
+        emb = spec.get("embedding", {})
+        if "output_kernel" in emb:
+            out_k = kernel_from_dict(emb["output_kernel"])
+            if out_k != cme.output_kernel_:
+                cme.output_kernel_ = out_k
+        if "lambda_eff" in emb and not math.isclose(
+            cme.lambda_eff_, emb["lambda_eff"], rel_tol=1e-9
+        ):
+            raise ResultError(
+                f"{d}: the refitted embedding has λ_eff = {cme.lambda_eff_}, the saved one "
+                f"{emb['lambda_eff']}"
+            )
+        problem = cfg.build_problem()
+        ambiguity = cfg.build_ambiguity()
+        bind_spec = ambiguity
+        if getattr(ambiguity, "radii", None) == "auto":
+            # the calibrated radius was saved: bind at it instead of re-running the bootstrap
+            bind_spec = dataclasses.replace(
+                ambiguity, radii=tuple(float(r) for r in arrays["radii"])
+            )
+        bound = bind_spec.bind(cme, problem.action_array)
+    except ResultError:
+        raise
+    except KdrcError as exc:
+        raise ResultError(f"{d}: cannot rebuild the result: {exc}") from None
+    metadata: dict = {}
+    with contextlib.suppress(OSError, ValueError):
+        metadata = json.loads((d / "metadata.json").read_text(encoding="utf-8"))
+    return dict(
+        problem=problem,
+        ambiguity=ambiguity,
+        cme=cme,
+        radii=tuple(float(r) for r in arrays["radii"]),
+        sample_values=arrays["sample_values"],
+        points=arrays["points"],
+        values=arrays["values"],
+        policy_index=arrays["policy_index"],
+        bound=bound,
+        metadata=metadata,
+        support_values=arrays["support_values"] if "support_values" in arrays else None,
+        tiebreak_values=arrays["tiebreak_values"] if "tiebreak_values" in arrays else None,
+    )
+
+
+# ----------------------------------------------------------------- equality
+
+
+def _close(a: Any, b: Any) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) or isinstance(b, float):
+        try:
+            return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
+        except (TypeError, ValueError):
+            return False
+    return a == b
+
+
+def _description(result) -> dict | None:
+    try:
+        d = config_to_dict(config_from_result(result))
+    except ResultError:
+        return None
+    d.pop("data", None)
+    return d
+
+
+def results_equal(a, b) -> bool:
+    """Whether two results describe the same solved problem.
+
+    Equal when the arrays (values, policy, points, radii, values at the
+    data's next states, transitions) are identical and the resolved problem,
+    ambiguity set and embedding (kernel, λ up to rounding, convention) agree.
+    Metadata (times, command lines) are ignored.
+    """
+    if a is b:
+        return True
+    if tuple(a.radii) != tuple(b.radii):
+        return False
+    for name in ("values", "policy_index", "points", "sample_values"):
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        if x.shape != y.shape or not np.array_equal(x, y):
+            return False
+    ta, tb = a.cme.transitions_, b.cme.transitions_
+    if ta is not tb:
+        for name in ("states", "actions", "next_states"):
+            if not np.array_equal(getattr(ta, name), getattr(tb, name)):
+                return False
+        if ta.state_names != tb.state_names or ta.action_names != tb.action_names:
+            return False
+    da, db = _description(a), _description(b)
+    if da is None or db is None:  # custom problem: only the same objects compare equal
+        return (
+            a.problem is b.problem
+            and resolved_ambiguity(a.ambiguity, a.cme) == resolved_ambiguity(b.ambiguity, b.cme)
+            and a.cme.kernel_ == b.cme.kernel_
+            and math.isclose(a.cme.lambda_eff_, b.cme.lambda_eff_, rel_tol=1e-12)
+        )
+    return _close(da, db) and math.isclose(a.cme.lambda_eff_, b.cme.lambda_eff_, rel_tol=1e-12)

@@ -1,0 +1,75 @@
+"""Recorded transitions (state, action, next state)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kdrc.core.errors import ShapeError
+from kdrc.core.validation import as_matrix, check_rows
+
+
+@dataclass(frozen=True, eq=False)
+class Transitions:
+    """m observed transitions ``(x_i, a_i, x_i^+)``.
+
+    Parameters
+    ----------
+    states : (m, n) array
+    actions : (m, p) array
+    next_states : (m, n) array
+    state_names, action_names : tuple of str, optional
+        Column names (used for output tables); default ``x0, x1, ...`` and
+        ``a0, a1, ...``.
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    next_states: np.ndarray
+    state_names: tuple[str, ...] = field(default=())
+    action_names: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        X = as_matrix(self.states, "states")
+        A = as_matrix(self.actions, "actions")
+        Xn = as_matrix(self.next_states, "next_states")
+        check_rows(states=X, actions=A, next_states=Xn)
+        if Xn.shape[1] != X.shape[1]:
+            raise ShapeError(f"next_states have dimension {Xn.shape[1]}, states have {X.shape[1]}")
+        if X.shape[0] == 0:
+            raise ShapeError("no transitions: the data set is empty")
+        for arr in (X, A, Xn):
+            arr.setflags(write=False)
+        object.__setattr__(self, "states", X)
+        object.__setattr__(self, "actions", A)
+        object.__setattr__(self, "next_states", Xn)
+        sn = tuple(self.state_names) or tuple(f"x{i}" for i in range(X.shape[1]))
+        an = tuple(self.action_names) or tuple(f"a{i}" for i in range(A.shape[1]))
+        if len(sn) != X.shape[1] or len(an) != A.shape[1]:
+            raise ShapeError("state_names/action_names do not match the array dimensions")
+        object.__setattr__(self, "state_names", sn)
+        object.__setattr__(self, "action_names", an)
+
+    @property
+    def m(self) -> int:
+        """Number of transitions."""
+        return self.states.shape[0]
+
+    @property
+    def state_dim(self) -> int:
+        return self.states.shape[1]
+
+    @property
+    def action_dim(self) -> int:
+        return self.actions.shape[1]
+
+    def subset(self, index) -> Transitions:
+        """The transitions at ``index`` (an integer array or slice)."""
+        return Transitions(
+            self.states[index],
+            self.actions[index],
+            self.next_states[index],
+            self.state_names,
+            self.action_names,
+        )

@@ -1,0 +1,658 @@
+"""Kernel mean embeddings, MMD, and the conditional mean embedding (CME) estimator.
+
+The CME of a transition law learned from m transitions ``(x_i, a_i, x_i^+)``
+gives, at a query ``y = (x, a)``, weights
+
+    beta(y) = (K_Y + lambda_eff I)^{-1} k_Y(Y, y),
+
+so that ``E[f(X+) | y] ≈ sum_i beta_i(y) f(x_i^+)``.  Two conventions for the
+regulariser are offered and must be named: ``"paper"`` (Theorem 2 of the
+paper, ``lambda_eff = m lambda``) and ``"unscaled"`` (the paper's experiment,
+``lambda_eff = lambda``).  The Gram matrix is factorised once (Cholesky) and
+the factor is reused for every query, stage and radius.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from kdrc.core.errors import InputError, NotFittedError, ShapeError
+from kdrc.core.transitions import Transitions
+from kdrc.core.validation import as_matrix, positive
+from kdrc.kernels.base import (
+    DEFAULT_BLOCK_BYTES,
+    Delta,
+    Gaussian,
+    Kernel,
+    StateActionKernel,
+    row_blocks,
+)
+from kdrc.kernels.features import Approximation, FeatureCME
+from kdrc.kernels.lowrank import (
+    DEFAULT_MAX_RANK_FRACTION,
+    DenseSolver,
+    LowRankSolver,
+    PairKernel,
+    factorize_kernel,
+)
+
+Convention = Literal["unscaled", "paper"]
+
+
+# --------------------------------------------------------------------------- MMD
+
+
+def mean_embedding(kernel: Kernel, samples, points) -> np.ndarray:
+    """Empirical kernel mean embedding of ``samples`` evaluated at ``points``.
+
+    Returns ``mu(z) = (1/n) sum_i k(x_i, z)`` for each row ``z`` of ``points``.
+    """
+    S = as_matrix(samples, "samples", kernel.dim)
+    P = as_matrix(points, "points", S.shape[1])
+    if S.shape[0] == 0:
+        raise ShapeError("samples is empty")
+    return kernel.matrix(P, S).mean(axis=1)
+
+
+def mmd(kernel: Kernel, X, Y, *, unbiased: bool = False) -> float:
+    """Maximum mean discrepancy between the sample sets ``X`` and ``Y``.
+
+    Parameters
+    ----------
+    kernel : Kernel
+    X : (n, d) array
+    Y : (m, d) array
+    unbiased : bool
+        If False (default), the biased (V-statistic) estimate, which is the
+        RKHS distance between the two empirical embeddings: always >= 0 and 0
+        for identical samples.  If True, the unbiased U-statistic estimate of
+        MMD^2 (which can be negative) is computed and its signed square root
+        ``sign(u) sqrt(|u|)`` is returned.
+
+    Returns
+    -------
+    float
+    """
+    X = as_matrix(X, "X", kernel.dim)
+    Y = as_matrix(Y, "Y", X.shape[1])
+    n, m = X.shape[0], Y.shape[0]
+    Kxx, Kyy, Kxy = kernel.matrix(X, X), kernel.matrix(Y, Y), kernel.matrix(X, Y)
+    if unbiased:
+        if n < 2 or m < 2:
+            raise ShapeError("the unbiased MMD needs at least 2 samples in each set")
+        sxx = (Kxx.sum() - np.trace(Kxx)) / (n * (n - 1))
+        syy = (Kyy.sum() - np.trace(Kyy)) / (m * (m - 1))
+        u = sxx + syy - 2.0 * Kxy.mean()
+        return float(np.sign(u) * np.sqrt(abs(u)))
+    sq = Kxx.mean() + Kyy.mean() - 2.0 * Kxy.mean()
+    return float(np.sqrt(max(sq, 0.0)))
+
+
+# ------------------------------------------------------------------- factorising
+
+
+def action_groups(kernel: StateActionKernel, A: np.ndarray) -> list[np.ndarray] | None:
+    """Index groups on which ``K_Y`` is block diagonal, or None.
+
+    With ``combine="product"`` and a delta action kernel, ``K_Y`` is block
+    diagonal over the distinct actions: each block is factorised on its own
+    (M blocks of size m/M cost about M² times less than one of size m).
+    """
+    if kernel.combine == "product" and isinstance(kernel.action, Delta):
+        _, inv = np.unique(A, axis=0, return_inverse=True)
+        inv = np.asarray(inv).reshape(-1)
+        if inv.max() > 0:
+            return [np.flatnonzero(inv == g) for g in range(int(inv.max()) + 1)]
+    return None
+
+
+@dataclass(frozen=True, eq=False)
+class BlockCholesky:
+    """Cholesky factors of a (possibly block-diagonal) ``K + λ I``."""
+
+    groups: tuple[slice, ...] | None
+    factors: tuple[LowRankSolver | DenseSolver, ...]
+
+    @property
+    def jitter(self) -> float:
+        return max(f.jitter for f in self.factors)
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        if self.groups is None:
+            return self.factors[0].solve(B)
+        out = np.empty(np.shape(B))
+        for g, f in zip(self.groups, self.factors, strict=True):
+            out[g] = f.solve(B[g])
+        return out
+
+
+def _pair_gram(kernel: StateActionKernel, X, A, max_bytes: int = DEFAULT_BLOCK_BYTES) -> np.ndarray:
+    """Gram matrix of state-action pairs, built in row blocks into one array."""
+    m = X.shape[0]
+    out = np.empty((m, m))
+    for sl in row_blocks(m, m, max_bytes):
+        out[sl] = kernel.combine_blocks(
+            kernel.state.matrix(X[sl], X), kernel.action.matrix(A[sl], A)
+        )
+    return out
+
+
+def state_gram(kernel: Kernel, Q, X, max_bytes: int = DEFAULT_BLOCK_BYTES) -> np.ndarray:
+    """Gram matrix ``K(Q, X)`` built in row blocks (bounded temporaries)."""
+    out = np.empty((Q.shape[0], X.shape[0]))
+    for sl in row_blocks(Q.shape[0], X.shape[0], max_bytes):
+        out[sl] = kernel.matrix(Q[sl], X)
+    return out
+
+
+# ------------------------------------------------------------------ LOO selection
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Outcome of the leave-one-out selection of the regulariser (and bandwidth).
+
+    ``scores[g, l]`` is the LOO error for ``candidates[g]`` (the given state
+    kernel when there are no candidates) and ``lambdas_paper[l]`` (λ in the
+    scale-free ``"paper"`` convention).
+    """
+
+    candidates: tuple
+    lambdas_paper: tuple[float, ...]
+    scores: tuple[tuple[float, ...], ...]
+    state_kernel: Kernel | None
+    lambda_paper: float
+    subsample: int
+
+
+def _test_functions(Xn: np.ndarray, n_functions: int, rng: np.random.Generator) -> np.ndarray:
+    """Values at the next states of a fixed bank of test functions: indicators
+    ``1{x <= z_l}`` (componentwise) at reference points ``z_l`` (sample quantiles
+    in 1-D, random next states otherwise), i.e. the conditional CDF."""
+    if Xn.shape[1] == 1:
+        levels = (np.arange(n_functions) + 0.5) / n_functions
+        Z = np.quantile(Xn[:, 0], levels)[:, None]
+    else:
+        Z = Xn[rng.choice(Xn.shape[0], size=min(n_functions, Xn.shape[0]), replace=False)]
+    return np.all(Xn[:, None, :] <= Z[None, :, :], axis=2).astype(float)
+
+
+def loo_scores(K: np.ndarray, G: np.ndarray, lambdas_eff: np.ndarray) -> np.ndarray:
+    """Closed-form leave-one-out errors of kernel ridge regression for many λ.
+
+    For the hat matrix ``H = K (K + λI)^{-1}``, the LOO residual of row i is
+    ``((I - H) G)_i / (1 - H_ii)``.  One eigendecomposition of ``K`` serves all λ.
+
+    Returns
+    -------
+    (n, L) array
+        For each row and λ, the squared LOO residual summed over the columns of ``G``.
+    """
+    s, U = np.linalg.eigh(K)
+    s = np.maximum(s, 0.0)
+    UtG = U.T @ G
+    U2 = U * U
+    out = np.empty((K.shape[0], len(lambdas_eff)))
+    for i, lam in enumerate(lambdas_eff):
+        shrink = lam / (s + lam)
+        resid = U @ (shrink[:, None] * UtG)
+        one_minus_h = U2 @ shrink
+        out[:, i] = np.sum(resid**2, axis=1) / np.maximum(one_minus_h, 1e-12) ** 2
+    return out
+
+
+DEFAULT_LAMBDAS_PAPER = tuple(np.logspace(-7, 0, 22).tolist())
+DEFAULT_LENGTH_FACTORS = (0.01, 0.02, 0.04, 0.08, 0.16, 0.32)
+
+
+def select_regularization(
+    transitions: Transitions,
+    kernel: StateActionKernel,
+    *,
+    lambdas_paper=DEFAULT_LAMBDAS_PAPER,
+    candidates: Sequence[Kernel] | None = None,
+    subsample: int = 1000,
+    n_functions: int = 32,
+    seed: int = 0,
+) -> Selection:
+    """Choose λ (and optionally the state kernel's γ) by closed-form LOO error.
+
+    The error is the leave-one-out error of the embedding measured on a fixed
+    bank of test functions (indicators ``1{x <= z}`` of the next state: the
+    conditional CDF), which keeps scores comparable across γ.  It is computed
+    on a random subsample of at most ``subsample`` transitions, with λ in the
+    scale-free ``"paper"`` convention (``λ_eff = n λ``), so that the chosen λ
+    transfers to the full data set as ``λ_eff = m λ``.
+
+    Parameters
+    ----------
+    candidates : sequence of Kernel, optional
+        Candidate state kernels (e.g. from :func:`bandwidth_candidates`);
+        None keeps the kernel's own.
+    """
+    rng = np.random.default_rng(seed)
+    m = transitions.m
+    n = min(m, subsample)
+    idx = np.sort(rng.choice(m, size=n, replace=False)) if n < m else np.arange(m)
+    X, A, Xn = transitions.states[idx], transitions.actions[idx], transitions.next_states[idx]
+    G = _test_functions(Xn, n_functions, rng)
+    lams = np.asarray(lambdas_paper, dtype=float)
+    cand: list[Kernel | None] = [None] if candidates is None else list(candidates)
+    groups = action_groups(kernel, A) or [np.arange(n)]
+    scores = []
+    for g in cand:
+        k = kernel if g is None else replace(kernel, state=g)
+        per_row = [loo_scores(_pair_gram(k, X[ix], A[ix]), G[ix], n * lams) for ix in groups]
+        scores.append(np.concatenate(per_row).mean(axis=0) / G.shape[1])
+    S = np.asarray(scores)
+    gi, li = np.unravel_index(int(np.argmin(S)), S.shape)
+    return Selection(
+        candidates=tuple(c for c in cand if c is not None),
+        lambdas_paper=tuple(lams.tolist()),
+        scores=tuple(map(tuple, S.tolist())),
+        state_kernel=cand[gi],
+        lambda_paper=float(lams[li]),
+        subsample=n,
+    )
+
+
+# --------------------------------------------------------------------------- CME
+
+
+def bandwidth_candidates(state_kernel: Kernel, states: np.ndarray) -> list[Kernel] | None:
+    """Copies of ``state_kernel`` with length scales ``DEFAULT_LENGTH_FACTORS`` × std.
+
+    None if the kernel has no bandwidth parameter.
+    """
+    sd = np.std(states, axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    out: list[Kernel] = []
+    for f in DEFAULT_LENGTH_FACTORS:
+        ls = f * sd
+        if isinstance(state_kernel, Gaussian):
+            out.append(Gaussian.from_length_scale(float(ls[0]) if ls.size == 1 else tuple(ls)))
+        elif hasattr(state_kernel, "length_scale"):
+            value = float(ls[0]) if ls.size == 1 else tuple(ls.tolist())
+            out.append(replace(state_kernel, length_scale=value))
+        else:
+            return None
+    return out
+
+
+def default_state_kernel(next_states: np.ndarray) -> Gaussian:
+    """Gaussian kernel with length scale 0.1 × the per-dimension std of the next states."""
+    sd = np.std(next_states, axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    return Gaussian.from_length_scale(
+        tuple((0.1 * sd).tolist()) if sd.size > 1 else float(0.1 * sd[0])
+    )
+
+
+@dataclass
+class ConditionalMeanEmbedding:
+    """Conditional mean embedding of a transition law, estimated from transitions.
+
+    Follows scikit-learn's estimator contract: parameters are stored as given,
+    ``fit`` does the work and returns ``self``, fitted attributes end in ``_``.
+
+    Parameters
+    ----------
+    kernel : StateActionKernel, optional
+        Kernel on state-action pairs.  Default: product of a Gaussian state
+        kernel (length scale 0.1 × std of the next states) and a delta action
+        kernel.  Its state kernel is also the *output* kernel ``k_X`` that
+        defines the RKHS of next-state functions (MMD, RKHS norms).
+    regularization : float or "auto"
+        λ > 0 in the named ``convention``, or ``"auto"``: chosen by closed-form
+        leave-one-out error (see :func:`select_regularization`).
+    convention : {"unscaled", "paper"}
+        ``"unscaled"``: ``(K + λI)`` (the paper's experiment); ``"paper"``:
+        ``(K + mλI)`` (Theorem 2).
+    bandwidth : "auto" or None
+        ``"auto"`` (default) also selects the bandwidth of the state kernel
+        *inside k_Y* (γ of a Gaussian, the length scale of a Laplacian or
+        Matérn) by LOO, over length scales ``DEFAULT_LENGTH_FACTORS`` × the
+        per-dimension std of the states; kernels without a bandwidth are kept.
+        The output kernel is unchanged.  None keeps the given bandwidth.
+    normalize : bool
+        Normalise the weights β(y) to sum to one (default True).  Without it,
+        ridge shrinkage makes the weights sum to slightly less than one, and a
+        safety value over N stages shrinks by that factor to the N-th power;
+        see the README for the measured effect.  The paper does not normalise.
+    selection_subsample : int
+        Size of the random subsample used by the automatic selection.
+    seed : int
+        Seed of the subsample.
+    factorization : {"auto", "dense"}
+        Exact path only.  ``"auto"``: rank-revealing pivoted Cholesky, exact to a
+        relative 1e-8 (:mod:`kdrc.kernels.lowrank`), dense Cholesky when the numerical
+        rank is large; ``"dense"``: always the dense Cholesky (O(m³)).
+    approximation : Nystrom or RandomFourier, optional
+        Low-rank path (see :mod:`kdrc.kernels.features`): O(m r) memory, no m × m array
+        is formed anywhere (embedding, RKHS norm, DP).  None: the exact path.
+
+    Attributes
+    ----------
+    transitions_ : Transitions
+    kernel_ : StateActionKernel
+        The kernel actually used (γ possibly selected).
+    output_kernel_ : Kernel
+    lambda_eff_ : float
+        The value added to the Gram diagonal.
+    regularization_ : float
+        λ in the named convention.
+    selection_ : Selection or None
+    jitter_ : float
+    rank_ : int or None
+        Numerical rank of ``K_Y`` when the low-rank factorisation was used
+        (exact to a relative 1e-8, see :mod:`kdrc.kernels.lowrank`), None if dense.
+    order_ : ndarray or None
+        For product kernels with a delta action kernel the data are held
+        internally ordered by action, ``transitions_.subset(order_)``, so each
+        block of ``K_Y`` is a contiguous slice.  Every public input and output
+        (values, weights) stays in the order of ``transitions_``.
+    """
+
+    kernel: StateActionKernel | None = None
+    regularization: float | Literal["auto"] = "auto"
+    convention: Convention = "unscaled"
+    bandwidth: Literal["auto"] | None = "auto"
+    normalize: bool = True
+    selection_subsample: int = 1000
+    seed: int = 0
+    approximation: Approximation | None = None
+    factorization: Literal["auto", "dense"] = "auto"
+    _factor: BlockCholesky | FeatureCME | None = field(default=None, init=False, repr=False)
+
+    # -- fitting
+    def _validate(self) -> None:
+        if self.convention not in ("unscaled", "paper"):
+            raise InputError(f"convention must be 'unscaled' or 'paper', got {self.convention!r}")
+        if self.regularization != "auto":
+            if isinstance(self.regularization, str):
+                raise InputError(
+                    f"regularization must be a number > 0 or 'auto', got {self.regularization!r}"
+                )
+            positive(self.regularization, "regularization λ")
+        if self.factorization not in ("auto", "dense"):
+            raise InputError(f"factorization must be 'auto' or 'dense', got {self.factorization!r}")
+        if self.bandwidth not in (None, "auto"):
+            raise InputError(f"bandwidth must be 'auto' or None, got {self.bandwidth!r}")
+
+    def fit(self, transitions: Transitions) -> ConditionalMeanEmbedding:
+        """Fit the embedding to ``transitions`` (one Cholesky factorisation)."""
+        self._validate()
+        if not isinstance(transitions, Transitions):
+            raise InputError("fit expects a kdrc.Transitions object")
+        kernel = self.kernel or StateActionKernel(default_state_kernel(transitions.next_states))
+        if kernel.state.dim is not None and kernel.state.dim != transitions.state_dim:
+            raise ShapeError(
+                f"the state kernel has dimension {kernel.state.dim}, the data's states have "
+                f"dimension {transitions.state_dim}"
+            )
+        m = transitions.m
+        self.output_kernel_ = kernel.state
+        self.selection_ = None
+        if self.regularization != "auto":
+            lam = float(self.regularization)
+            lam_eff = m * lam if self.convention == "paper" else lam
+        if self.regularization == "auto" or self.bandwidth == "auto":
+            candidates = None
+            if self.bandwidth == "auto":
+                candidates = bandwidth_candidates(kernel.state, transitions.states)
+            lambdas = DEFAULT_LAMBDAS_PAPER if self.regularization == "auto" else (lam_eff / m,)
+            sel = select_regularization(
+                transitions,
+                kernel,
+                lambdas_paper=lambdas,
+                candidates=candidates,
+                subsample=self.selection_subsample,
+                seed=self.seed,
+            )
+            self.selection_ = sel
+            if sel.state_kernel is not None:
+                kernel = replace(kernel, state=sel.state_kernel)
+            if self.regularization == "auto":
+                lam_eff = m * sel.lambda_paper
+        self.kernel_ = kernel
+        self.lambda_eff_ = float(lam_eff)
+        self.regularization_ = lam_eff / m if self.convention == "paper" else lam_eff
+        self.transitions_ = transitions
+        self.order_ = None
+        if self.approximation is not None:
+            X, A = transitions.states, transitions.actions
+            self._X = X
+            self._factor = FeatureCME.fit(self.approximation, kernel, X, A, lam_eff)
+            self.jitter_ = 0.0
+            self.rank_ = self._factor.rank
+            self._ones_alpha = (
+                self._factor.coefficients(np.ones((m, 1))) if self.normalize else None
+            )
+            return self
+        groups = action_groups(kernel, transitions.actions)
+        if groups is not None:
+            # order the data by action so that each block is a contiguous slice
+            order = np.concatenate(groups)
+            if np.any(order != np.arange(m)):
+                self.order_ = order
+            sizes = np.cumsum([0] + [len(g) for g in groups])
+            groups = [slice(int(a), int(b)) for a, b in itertools.pairwise(sizes)]
+        X, A = transitions.states, transitions.actions
+        if self.order_ is not None:
+            X, A = X[self.order_], A[self.order_]
+        self._X = X
+        if groups is not None:
+            self._group_actions = np.stack([A[g.start] for g in groups])
+        pk = PairKernel(kernel, X.shape[1])
+        Z = np.hstack([X, A])
+        factors = tuple(
+            factorize_kernel(
+                pk,
+                Z[ix],
+                lam_eff,
+                lambda ix=ix: _pair_gram(kernel, X[ix], A[ix]),
+                max_rank_fraction=0.0
+                if self.factorization == "dense"
+                else DEFAULT_MAX_RANK_FRACTION,
+                what="state-action Gram",
+            )
+            for ix in (groups or [slice(None)])
+        )
+        self._factor = BlockCholesky(None if groups is None else tuple(groups), factors)
+        self.jitter_ = self._factor.jitter
+        ranks = [f.rank for f in factors]
+        self.rank_ = None if None in ranks else int(sum(ranks))
+        self._ones_alpha = self._factor.solve(np.ones(m)) if self.normalize else None
+        return self
+
+    def _check_fitted(self) -> None:
+        if self._factor is None:
+            raise NotFittedError(
+                "this ConditionalMeanEmbedding is not fitted: call fit(transitions)"
+            )
+
+    # -- queries
+    @property
+    def m(self) -> int:
+        self._check_fitted()
+        return self.transitions_.m
+
+    def query_gram(self, states, max_bytes: int = DEFAULT_BLOCK_BYTES) -> QueryGram:
+        """State-kernel Gram ``k_X^in(states, X)`` (n, m) between queries and data states.
+
+        Together with the action kernel it gives every ``k_Y(Y, (x, a))``; the
+        dynamic programme computes it once and reuses it across stages and radii.
+        On the low-rank path it holds the query features (n, r) instead.
+        """
+        self._check_fitted()
+        Q = as_matrix(states, "states", self.transitions_.state_dim)
+        if isinstance(self._factor, FeatureCME):
+            return QueryGram(None, self._factor.state_map.transform(Q, max_bytes), self.m, states=Q)
+        return QueryGram(state_gram(self.kernel_.state, Q, self._X, max_bytes), states=Q)
+
+    def query_bytes(self, n: int) -> int:
+        """Bytes of the query Gram (or query features) of ``n`` query states."""
+        self._check_fitted()
+        width = self._factor.state_map.dim if isinstance(self._factor, FeatureCME) else self.m
+        return 8 * n * width
+
+    def solve(self, values: np.ndarray) -> np.ndarray:
+        """``(K_Y + λ_eff I)^{-1} values`` with the stored factor (internal data order)."""
+        self._check_fitted()
+        return self._factor.solve(values)
+
+    def _internal(self, V: np.ndarray) -> np.ndarray:
+        return V if self.order_ is None else V[self.order_]
+
+    def expect(
+        self, values, states=None, actions=None, *, gram: np.ndarray | QueryGram | None = None
+    ) -> np.ndarray:
+        """Estimated conditional expectations ``Σ_i β_i(x, a) f(x_i^+)``.
+
+        Parameters
+        ----------
+        values : (m,) or (m, R) array
+            ``f`` at the data's next states, in the order of ``transitions_``
+            (one column per function).
+        states : (n, d) array, optional
+            Query states (or give ``gram``).
+        actions : (M, p) array
+            Query actions; every state is paired with every action.
+        gram : array or QueryGram, optional
+            ``query_gram(states)``; wrap it in :class:`QueryGram` to reuse it
+            across calls (the weight sums used by ``normalize`` are then
+            computed once).
+
+        Returns
+        -------
+        (n, M) or (n, M, R) array
+        """
+        self._check_fitted()
+        V = np.asarray(values, dtype=float)
+        squeeze = V.ndim == 1
+        V = V.reshape(V.shape[0], -1)
+        if V.shape[0] != self.m:
+            raise ShapeError(f"values has {V.shape[0]} rows, the embedding has {self.m} samples")
+        if gram is None:
+            if states is None:
+                raise InputError("give states or gram")
+            gram = self.query_gram(states)
+        if actions is None:
+            raise InputError("give the query actions")
+        qg = gram if isinstance(gram, QueryGram) else QueryGram(np.asarray(gram))
+        acts = as_matrix(actions, "actions", self.transitions_.action_dim)
+        if acts.shape[0] == 0:
+            raise InputError("empty action set")
+        if isinstance(self._factor, FeatureCME):
+            fc = self._factor
+            out = fc.evaluate(qg.features, acts, fc.coefficients(V))
+            ones_of = lambda: fc.evaluate(qg.features, acts, self._ones_alpha)[..., 0]  # noqa: E731
+        else:
+            out = self._expect_alpha(self.solve(self._internal(V)), qg.matrix, acts)
+            ones_of = lambda: self._expect_alpha(  # noqa: E731
+                self._ones_alpha[:, None], qg.matrix, acts
+            )[..., 0]
+        if self.normalize:
+            key = ("sums", acts.tobytes())
+            if key not in qg.cache:
+                qg.cache[key] = _safe_denominator(ones_of())
+            out = out / qg.cache[key][..., None]
+        return out[..., 0] if squeeze else out
+
+    def _expect_alpha(self, alpha: np.ndarray, gram: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``k_Y(Y, (q, a_j))^T alpha`` for all queries q and actions j: (n, M, R)."""
+        M, R = actions.shape[0], alpha.shape[1]
+        groups = self._factor.groups
+        if groups is not None:
+            # product with a delta action kernel: only the block of action j contributes
+            out = np.zeros((gram.shape[0], M, R))
+            for j, a in enumerate(actions):
+                hit = np.flatnonzero(np.all(self._group_actions == a, axis=1))
+                if hit.size:
+                    sl = groups[int(hit[0])]
+                    out[:, j, :] = gram[:, sl] @ alpha[sl]
+            return out
+        KA = self.kernel_.action.matrix(actions, self.transitions_.actions)
+        if self.kernel_.combine == "product":
+            W = (KA.T[:, :, None] * alpha[:, None, :]).reshape(alpha.shape[0], M * R)
+            return (gram @ W).reshape(gram.shape[0], M, R)
+        base = gram @ alpha  # (n, R)
+        return base[:, None, :] + (KA @ alpha)[None, :, :]
+
+    def _feature_weights(self, gram: QueryGram, Aq: np.ndarray) -> np.ndarray:
+        import scipy.linalg as sla
+
+        fc = self._factor
+        FAq = fc.action_map.transform(Aq)
+        n = gram.features.shape[0]
+        B = np.empty((n, Aq.shape[0], self.m))
+        for j in range(Aq.shape[0]):
+            if fc.combine == "product":
+                phi = np.einsum("ns,t->nst", gram.features, FAq[j]).reshape(n, -1)
+            else:
+                phi = np.hstack([gram.features, np.repeat(FAq[j][None], n, 0)])
+            W = sla.cho_solve(fc.inner, phi.T, check_finite=False)
+            B[:, j, :] = fc.data_features_times(W).T
+        if self.normalize:
+            B = B / _safe_denominator(B.sum(axis=2))[..., None]
+        return B
+
+    def weights(self, states, actions, *, gram: np.ndarray | None = None) -> np.ndarray:
+        """CME weights β(x, a) for every query state and action: (n, M, m).
+
+        Forms an (n·M, m) array; prefer :meth:`expect` for large queries.
+        """
+        self._check_fitted()
+        if gram is None:
+            gram = self.query_gram(states)
+        if isinstance(self._factor, FeatureCME):
+            return self._feature_weights(gram, as_matrix(actions, "actions"))
+        gram = gram.matrix if isinstance(gram, QueryGram) else np.asarray(gram)
+        Aq = as_matrix(actions, "actions", self.transitions_.action_dim)
+        KA = self.kernel_.action.matrix(Aq, self._internal(self.transitions_.actions))
+        M = KA.shape[0]
+        if self.kernel_.combine == "product":
+            rhs = gram[:, None, :] * KA[None, :, :]
+        else:
+            rhs = gram[:, None, :] + KA[None, :, :]
+        n, m = gram.shape
+        B = self.solve(rhs.reshape(n * M, m).T).T.reshape(n, M, m)
+        if self.normalize:
+            B = B / _safe_denominator(B.sum(axis=2))[..., None]
+        if self.order_ is not None:
+            out = np.empty_like(B)
+            out[..., self.order_] = B
+            B = out
+        return B
+
+
+@dataclass(eq=False)
+class QueryGram:
+    """A query Gram matrix ``k_X^in(Q, X)`` with a cache for quantities derived from it.
+
+    The dynamic programme builds one per query block and passes it to every
+    stage, so that what depends only on the queries is computed once.  On the
+    low-rank path ``matrix`` is None and ``features`` holds the query features.
+    """
+
+    matrix: np.ndarray | None
+    features: np.ndarray | None = None
+    m: int | None = None
+    cache: dict = field(default_factory=dict)
+    states: np.ndarray | None = None  # the query states, when known
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(number of queries, number of data points m)."""
+        if self.matrix is not None:
+            return self.matrix.shape
+        return (self.features.shape[0], int(self.m))
+
+
+def _safe_denominator(s: np.ndarray) -> np.ndarray:
+    return np.where(np.abs(s) > 1e-12, s, np.where(s >= 0, 1e-12, -1e-12))
