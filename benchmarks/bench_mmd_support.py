@@ -37,9 +37,9 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-import kdrc.ambiguity.sets as amb_module
+import kdrc.ambiguity.mmd_support as amb_module
 from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
-from kdrc.ambiguity.sets import MMDSupport
+from kdrc.ambiguity import MMDSupport
 from kdrc.cli.app import TCL_SAFE
 from kdrc.control.dp import solve
 
@@ -199,13 +199,13 @@ def main() -> None:
         f"below by at most {worst_below:.1e}"
     )
     print(f"value at x = 20.5      {float(np.interp(20.5, points[:, 0], res.values[0, 0])):.4f}")
-    print(f"diagnostics            {res.metadata.get('ambiguity_diagnostics')}")
+    print(f"diagnostics            {res.diagnostics}")
     if args.report_bounds:
-        vb = res.metadata["value_bounds"]
-        width = np.asarray(vb["values"])[0, 0] - res.values[0, 0]
+        vb = res.bounds
+        width = vb.value[0, 0] - res.values[0, 0]
         print(
             f"value bracket, stage 0 {width.max():8.1e} at most over the points "
-            f"(mean {width.mean():.1e}); carried sup gap {vb['sup_gap'][0][0]:.1e}"
+            f"(mean {width.mean():.1e}); carried sup gap {vb.sup_gap[0][0]:.1e}"
         )
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-import kdrc.ambiguity.sets as ambiguity_module
+import kdrc.ambiguity.moment as ambiguity_module
 from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
 from kdrc import _moment
 from kdrc.control.dp import solve

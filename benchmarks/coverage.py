@@ -32,7 +32,7 @@ from scipy import stats
 from threadpoolctl import threadpool_limits
 
 import kdrc
-from kdrc.ambiguity.sets import AMBIGUITY_SETS
+from kdrc.ambiguity import AMBIGUITY_SETS
 from kdrc.reference.groundtruth import embedding_error, grid_dp
 
 
@@ -131,7 +131,7 @@ def main() -> None:
                     system, problem, 19.0, 22.0, cells=args.cells, policy=res.policy_fn()
                 ).value(xs)
                 rows.setdefault(name, []).append((robust, truth))
-                if "radius_calibration" in res.metadata and not radii[k:]:
+                if res.calibration is not None and not radii[k:]:
                     radii.append(res.radii[0])
     elapsed = time.perf_counter() - t0
 

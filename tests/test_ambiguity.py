@@ -1,5 +1,7 @@
 """The ambiguity sets inside the DP: orderings that must hold, and bad input."""
 
+import json
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -18,7 +20,7 @@ from kdrc import (
     sample_transitions,
     solve,
 )
-from kdrc.ambiguity.sets import AMBIGUITY_SETS, MMDSupport, Moment
+from kdrc.ambiguity import AMBIGUITY_SETS, MMDSupport, Moment
 from kdrc.core.errors import InputError, ShapeError
 
 GRID = np.linspace(19.0, 22.0, 7)[:, None]
@@ -54,7 +56,7 @@ def test_support_values_nonincreasing_in_radius(support_result):
 
 
 def test_support_certificates_are_reported(support_result):
-    diag = support_result.metadata["ambiguity_diagnostics"]
+    diag = support_result.diagnostics
     assert diag["solved"] > 0 and 0 <= diag["max_gap"] < 1e-3
 
 
@@ -113,23 +115,25 @@ def test_path_and_exact_support_solvers_agree_in_the_dp(cme, support_result):
     2 stages they agree to a few tol; the exact one solves every needed row."""
     exact = solve(PROBLEM, cme, MMDSupport(RADII, tol=1e-5, solver="exact"), points=GRID)
     np.testing.assert_allclose(support_result.values, exact.values, atol=5e-5)
-    assert support_result.metadata["ambiguity_diagnostics"]["exact_solves"] > 0
+    assert support_result.diagnostics["exact_solves"] > 0
 
 
 def test_support_reports_both_bounds_of_each_step_when_asked(cme, tmp_path):
     res = solve(PROBLEM, cme, MMDSupport(RADII, tol=1e-4, report_bounds=True), points=GRID)
-    bb = res.metadata["bellman_bounds"]
-    upper = np.asarray(bb["values"])
-    assert bb["side"] == "upper" and upper.shape == res.values.shape
+    bb = res.bounds
+    upper = bb.step
+    assert bb.side == "upper" and upper.shape == res.values.shape
     gap = upper - res.values
     assert np.all(gap >= -1e-12)  # the primal side of each step is above its value
     assert np.all(gap <= 1e-4 + 1e-9)  # ... by at most tol (range of the values <= 1)
     assert np.all(gap[:, -1] == 0)  # terminal stage: no worst case
     res.save(tmp_path / "r")
     back = kdrc.load_result(tmp_path / "r")
-    np.testing.assert_allclose(np.asarray(back.metadata["bellman_bounds"]["values"]), upper)
+    assert back.bounds == bb  # typed record, saved in result.npz
+    meta = json.loads((tmp_path / "r" / "metadata.json").read_text())
+    np.testing.assert_allclose(np.asarray(meta["bellman_bounds"]["values"]), upper)
     plain = solve(PROBLEM, cme, MMDSupport(RADII, tol=1e-4), points=GRID)
-    assert "bellman_bounds" not in plain.metadata
+    assert plain.bounds is None
 
 
 @pytest.mark.parametrize("kind", ["safety", "cost"])
@@ -151,18 +155,17 @@ def test_support_value_bounds_bracket_the_exact_robust_value(cme, kind):
     radii = (0.1,)
     res = solve(problem, cme, MMDSupport(radii, tol=1e-3, report_bounds=True), points=GRID)
     ref = solve(problem, cme, MMDSupport(radii, tol=1e-8, solver="exact"), points=GRID)
-    vb = res.metadata["value_bounds"]
-    other = np.asarray(vb["values"])
-    sup_gap = np.asarray(vb["sup_gap"])
+    other = res.bounds.value
+    sup_gap = res.bounds.sup_gap
     assert other.shape == res.values.shape and sup_gap.shape == (1, 5)
     scale = 1.0 if kind == "safety" else float(np.abs(ref.values).max())
     slack = 1e-7 * scale
     if kind == "safety":
-        assert vb["side"] == "upper"
+        assert res.bounds.side == "upper"
         assert np.all(res.values <= ref.values + slack)
         assert np.all(ref.values <= other + slack)
     else:
-        assert vb["side"] == "lower"
+        assert res.bounds.side == "lower"
         assert np.all(res.values >= ref.values - slack)
         assert np.all(ref.values >= other - slack)
     width = np.abs(other - res.values)
@@ -184,7 +187,7 @@ def test_support_solver_name_and_report_flag_are_checked():
 def test_support_paths_in_worker_processes_give_the_in_process_values(cme, monkeypatch):
     """Each action's path in its own process: the same calls on the same arrays, so the same
     values (only BLAS threading could change round-off, and these arrays are small)."""
-    import kdrc.ambiguity.sets as amb
+    import kdrc.ambiguity.mmd_support as amb
 
     problem = SafetyProblem(horizon=3, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
     serial = solve(problem, cme, MMDSupport(RADII, tol=1e-5, workers=1), points=GRID)
@@ -202,7 +205,7 @@ def test_support_paths_in_worker_processes_give_the_in_process_values(cme, monke
     par = solve(problem, cme, MMDSupport(RADII, tol=1e-5), points=GRID)
     assert started == [2]
     np.testing.assert_allclose(par.values, serial.values, rtol=0, atol=1e-12)
-    assert par.metadata["ambiguity_diagnostics"] == serial.metadata["ambiguity_diagnostics"]
+    assert par.diagnostics == serial.diagnostics
     assert par.bound._processes == {}  # stopped when the solve ended
     x = GRID[:3] + 0.01
     for a, b in zip(par.evaluate(x), serial.evaluate(x), strict=True):
@@ -213,7 +216,7 @@ def test_support_paths_in_worker_processes_give_the_in_process_values(cme, monke
 def test_support_workers_auto_stays_in_process_for_small_paths(cme, monkeypatch):
     from threadpoolctl import threadpool_limits
 
-    import kdrc.ambiguity.sets as amb
+    import kdrc.ambiguity.mmd_support as amb
 
     bound = MMDSupport(RADII).bind(cme)
     assert bound._pool(2, cme.m) is None  # 120 × 120 entries: not worth a process
@@ -231,7 +234,7 @@ def test_support_workers_auto_stays_in_process_for_small_paths(cme, monkeypatch)
 
 def test_support_workers_that_cannot_start(cme, monkeypatch):
     """'auto' falls back to this process (one warning); an explicit count is an error."""
-    import kdrc.ambiguity.sets as amb
+    import kdrc.ambiguity.mmd_support as amb
     import kdrc.solvers.path_workers as pw
     from kdrc.core.errors import NumericalError
 

@@ -62,8 +62,8 @@ def test_radius_is_a_quantile_and_grows_with_confidence(cme):
 def test_auto_radius_is_recorded_in_the_result(cme):
     problem = SafetyProblem(horizon=3, actions=ACTIONS, safe_set=Box((19.0,), (22.0,)))
     res = solve(problem, cme, MMDBall("auto", replicates=10), points=[[20.0]])
-    cal = res.metadata["radius_calibration"]
-    assert res.radii == (cal["radius"],) and cal["radius"] > 0 and cal["confidence"] == 0.95
+    cal = res.calibration
+    assert res.radii == (cal.radius,) and cal.radius > 0 and cal.confidence == 0.95
 
 
 @pytest.mark.parametrize("conf", [0.0, 1.0, 1.5, -0.1, float("nan")])

@@ -110,7 +110,7 @@ def test_two_paths_in_one_process_answer_in_any_order(workers):
 def test_a_freed_handle_frees_its_path_in_the_worker(workers):
     import gc
 
-    from kdrc.ambiguity.sets import _PathHandle
+    from kdrc.ambiguity.mmd_support import _PathHandle
 
     _z, xq, beta, F, v = _path_instance()
     pool = workers(1)

@@ -56,7 +56,10 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("Nystrom", "RandomFourier"), "kdrc.kernels.features"),
     **dict.fromkeys(("ConditionalMeanEmbedding", "mean_embedding", "mmd"), "kdrc.embedding.cme"),
     "RKHSNorm": "kdrc.embedding.rkhs",
-    **dict.fromkeys(("MMDBall", "MMDSupport", "Moment", "Nominal"), "kdrc.ambiguity.sets"),
+    "MMDBall": "kdrc.ambiguity.mmd_ball",
+    "MMDSupport": "kdrc.ambiguity.mmd_support",
+    "Moment": "kdrc.ambiguity.moment",
+    "Nominal": "kdrc.ambiguity.nominal",
     **dict.fromkeys(("DPResult", "solve"), "kdrc.control.dp"),
     "load_result": "kdrc.control.result",
     **dict.fromkeys(("results_equal", "save_result"), "kdrc.control.store"),
@@ -160,7 +163,10 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
-    from kdrc.ambiguity.sets import MMDBall, MMDSupport, Moment, Nominal
+    from kdrc.ambiguity.mmd_ball import MMDBall
+    from kdrc.ambiguity.mmd_support import MMDSupport
+    from kdrc.ambiguity.moment import Moment
+    from kdrc.ambiguity.nominal import Nominal
     from kdrc.config.schema import Config, load_config
     from kdrc.control.dp import DPResult, solve
     from kdrc.control.result import load_result

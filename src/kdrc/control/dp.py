@@ -21,16 +21,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from kdrc.ambiguity.sets import AmbiguitySet, Nominal
-from kdrc.control.backup import (
-    _nominal_q,
-    _other_side,
-    _release,
-    bellman_step,
-    stage_terms,
-    terminal_values,
-)
-from kdrc.control.result import DPResult
+from kdrc.ambiguity.base import AmbiguitySet
+from kdrc.ambiguity.nominal import Nominal
+from kdrc.control.backup import bellman_step, nominal_q, other_side
+from kdrc.control.result import DPResult, ValueBounds
 from kdrc.core.errors import InputError, NotFittedError, ShapeError
 from kdrc.core.problems import CostProblem, Problem, ReachAvoidProblem, SafetyProblem
 from kdrc.core.provenance import run_metadata
@@ -54,9 +48,8 @@ def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding) -> None:
             f"problem actions have dimension {problem.action_array.shape[1]}, the data's actions "
             f"have dimension {tr.action_dim}"
         )
-    for name in ("safe_set", "target"):
-        s = getattr(problem, name, None)
-        if s is not None and s.dim != tr.state_dim:
+    for name, s in problem.state_sets.items():
+        if s.dim != tr.state_dim:
             raise ShapeError(
                 f"the {name} has dimension {s.dim}, the data's states have dimension {tr.state_dim}"
             )
@@ -79,7 +72,7 @@ def solve(
     cme : ConditionalMeanEmbedding
         A fitted embedding.
     ambiguity : AmbiguitySet, optional
-        Default :class:`~kdrc.ambiguity.sets.Nominal`.
+        Default :class:`~kdrc.ambiguity.Nominal`.
     points : (G, d) array, optional
         Output points where values and policy are reported (e.g. a grid).
     progress : callable, optional
@@ -101,13 +94,13 @@ def solve(
     tr = cme.transitions_
     m, N, R = tr.m, problem.horizon, len(bound.radii)
     P = np.empty((0, tr.state_dim)) if points is None else as_matrix(points, "points", tr.state_dim)
-    extra = getattr(bound, "extra_points", None)
+    extra = bound.support_points
     E = np.empty((0, tr.state_dim)) if extra is None else np.asarray(extra, dtype=float)
     Q = np.vstack([tr.next_states, P, E])
     n = Q.shape[0]
     G = P.shape[0]
     actions = problem.action_array
-    terms_all = stage_terms(problem, Q)
+    terms_all = problem.terms(Q)
 
     cache = cme.query_gram(Q) if cme.query_bytes(n) <= max_cache_bytes else None
     blocks = (
@@ -118,16 +111,16 @@ def solve(
 
     V = np.empty((N + 1, n, R))
     pol = np.empty((N, G, R), dtype=np.int64)  # kept at the output points only
-    V[N] = terminal_values(problem, Q, terms_all)[:, None]
-    # sets that keep both bounds (mmd-support with report_bounds): the other side of each step
-    # and of the DP value itself: exact value <= other side of the backup + the largest
-    # gap carried from the next stage, on the rows the next backup integrates over
-    other_side = value_other = sup_gap = None
-    cost = isinstance(problem, CostProblem)
-    if getattr(getattr(bound, "spec", None), "report_bounds", False):
-        other_side = np.empty((N + 1, G, R))
-        other_side[N] = V[N, m : m + G]
-        value_other = other_side.copy()
+    V[N] = terms_all.terminal[:, None]
+    # sets that keep both sides: the other side of each step and of the DP value itself:
+    # exact value <= other side of the backup + the largest gap carried from the next
+    # stage, on the rows the next backup integrates over
+    keep_other = bound.keeps_other_side
+    sign = 1.0 if problem.maximize else -1.0
+    if keep_other:
+        step_other = np.empty((N + 1, G, R))
+        step_other[N] = V[N, m : m + G]
+        value_other = step_other.copy()
         sup_gap = np.zeros((N + 1, R))
         support_rows = slice(m + G, n) if extra is not None else slice(0, m)
     # Robust decisions that tie (e.g. every bound 0) are broken by the nominal Q-value.
@@ -138,35 +131,34 @@ def solve(
     try:
         for k in range(N - 1, -1, -1):
             v_next = V[k + 1, :m]
-            rows_other = None if other_side is None else np.empty((n, R))
+            rows_other = np.empty((n, R)) if keep_other else None
             for sl in blocks:
                 gram = cache if cache is not None else cme.query_gram(Q[sl])
-                ev = None if extra is None else V[k + 1, m + G :]
+                sv = None if extra is None else V[k + 1, m + G :]
                 terms = terms_all.rows(sl)
                 qn = None
                 if track:
-                    Vn[k, sl], qn = _nominal_q(problem, cme, Vn[k + 1, :m], gram, actions, terms)
-                V[k, sl], idx = bellman_step(
-                    problem, bound, v_next, gram, actions, terms, extra_values=ev, tiebreak=qn
+                    Vn[k, sl], qn = nominal_q(problem, cme, Vn[k + 1, :m], gram, actions, terms)
+                step = bellman_step(
+                    problem, bound, v_next, gram, actions, terms, support_values=sv, tiebreak=qn
                 )
+                V[k, sl] = step.values
                 lo, hi = min(max(sl.start, m), m + G), min(max(sl.stop, m), m + G)
-                pol[k, lo - m : hi - m] = idx[lo - sl.start : hi - sl.start]
-                if other_side is not None:
-                    W_other = bound.last_other
-                    pts = slice(lo - sl.start, hi - sl.start)
-                    other_side[k, lo - m : hi - m] = _other_side(
-                        problem, W_other[pts], terms.rows(pts)
+                pts = slice(lo - sl.start, hi - sl.start)
+                pol[k, lo - m : hi - m] = step.policy[pts]
+                if keep_other:
+                    step_other[k, lo - m : hi - m] = other_side(
+                        problem, step.other_q[pts], terms.rows(pts)
                     )
-                    carried = (-1.0 if cost else 1.0) * sup_gap[k + 1]
-                    rows_other[sl] = _other_side(problem, W_other + carried[None, None, :], terms)
-            if other_side is not None:
+                    rows_other[sl] = other_side(problem, step.other_q, terms, sign * sup_gap[k + 1])
+            if keep_other:
                 value_other[k] = rows_other[m : m + G]
-                diff = rows_other[support_rows] - V[k, support_rows]
-                sup_gap[k] = np.maximum((-diff if cost else diff).max(axis=0, initial=0.0), 0.0)
+                diff = sign * (rows_other[support_rows] - V[k, support_rows])
+                sup_gap[k] = np.maximum(diff.max(axis=0, initial=0.0), 0.0)
             if progress is not None:
                 progress(N - k, N)
     finally:
-        _release(bound)
+        bound.release()
     return DPResult(
         problem=problem,
         ambiguity=ambiguity,
@@ -179,40 +171,15 @@ def solve(
         tiebreak_values=None if Vn is None else Vn[:, :m].copy(),
         policy_index=np.ascontiguousarray(pol.transpose(2, 0, 1)),
         bound=bound,
-        metadata={
-            **(
-                {"ambiguity_diagnostics": dict(bound.diagnostics)}
-                if getattr(bound, "diagnostics", None) is not None
-                else {}
-            ),
-            **(
-                {
-                    "bellman_bounds": {
-                        "side": "lower" if cost else "upper",
-                        "values": np.round(other_side.transpose(2, 0, 1), 12).tolist(),
-                        "note": "other side of each stage's Bellman backup of the stored "
-                        "next-stage values at the output points, (R, N+1, G); minus "
-                        "result.values it is that step's certified gap",
-                    },
-                    "value_bounds": {
-                        "side": "lower" if cost else "upper",
-                        "values": np.round(value_other.transpose(2, 0, 1), 12).tolist(),
-                        "sup_gap": np.round(sup_gap.T, 12).tolist(),
-                        "note": "other side of the exact robust value (the inner problems "
-                        "solved exactly) at the output points, (R, N+1, G): result.values "
-                        "and these bracket it. sup_gap (R, N+1): the largest such gap on "
-                        "the support each stage's values are integrated over",
-                    },
-                }
-                if other_side is not None
-                else {}
-            ),
-            **(
-                {"radius_calibration": bound.calibration.to_dict()}
-                if getattr(bound, "calibration", None) is not None
-                else {}
-            ),
-            **run_metadata(),
-            "solve_seconds": round(time.perf_counter() - t0, 6),
-        },
+        bounds=None
+        if not keep_other
+        else ValueBounds(
+            side="upper" if problem.maximize else "lower",
+            step=np.ascontiguousarray(step_other.transpose(2, 0, 1)),
+            value=np.ascontiguousarray(value_other.transpose(2, 0, 1)),
+            sup_gap=np.ascontiguousarray(sup_gap.T),
+        ),
+        diagnostics=bound.diagnostics(),
+        calibration=bound.calibration,
+        metadata={**run_metadata(), "solve_seconds": round(time.perf_counter() - t0, 6)},
     )

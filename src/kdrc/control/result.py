@@ -7,8 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kdrc.ambiguity.sets import AmbiguitySet, BoundAmbiguity
-from kdrc.control.backup import _nominal_q, _release, bellman_step, stage_terms, terminal_values
+from kdrc.ambiguity.base import AmbiguitySet, BoundAmbiguity
+from kdrc.ambiguity.calibration import RadiusCalibration
+from kdrc.control.backup import bellman_step, nominal_q
+from kdrc.control.bounds import ValueBounds
 from kdrc.control.store import read_result, results_equal, save_result
 from kdrc.core.errors import InputError
 from kdrc.core.problems import Problem
@@ -16,7 +18,7 @@ from kdrc.core.validation import as_matrix
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.io.plots import plot_policy, plot_values
 
-__all__ = ["DPResult", "load_result"]
+__all__ = ["DPResult", "ValueBounds", "load_result"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,6 +55,9 @@ class DPResult:
     policy_index: np.ndarray
     bound: BoundAmbiguity
     metadata: dict = field(default_factory=dict)
+    bounds: ValueBounds | None = None
+    diagnostics: dict | None = None
+    calibration: RadiusCalibration | None = None
     support_values: np.ndarray | None = None
     tiebreak_values: np.ndarray | None = None
 
@@ -89,23 +94,23 @@ class DPResult:
         if isinstance(stage, bool) or int(stage) != stage or not 0 <= stage <= N:
             raise InputError(f"stage must be an integer in 0..{N}, got {stage!r}")
         X = as_matrix(states, "states", self.cme.transitions_.state_dim)
-        terms = stage_terms(self.problem, X)
+        terms = self.problem.terms(X)
         R = len(self.radii)
         if stage == N:
-            v = terminal_values(self.problem, X, terms)
+            v = terms.terminal
             return np.repeat(v[:, None], R, 1), np.zeros((X.shape[0], R), dtype=np.int64)
         vals = np.empty((X.shape[0], R))
         idx = np.empty((X.shape[0], R), dtype=np.int64)
         per_row = max(1, self.cme.query_bytes(1))
-        step = max(1, int(max_bytes // per_row))
+        block = max(1, int(max_bytes // per_row))
         try:
-            for start in range(0, X.shape[0], step):
-                sl = slice(start, min(start + step, X.shape[0]))
+            for start in range(0, X.shape[0], block):
+                sl = slice(start, min(start + block, X.shape[0]))
                 sub_terms = terms.rows(sl)
                 gram = self.cme.query_gram(X[sl])
                 qn = None
                 if self.tiebreak_values is not None:
-                    _, qn = _nominal_q(
+                    _, qn = nominal_q(
                         self.problem,
                         self.cme,
                         self.tiebreak_values[stage + 1],
@@ -113,20 +118,21 @@ class DPResult:
                         self.problem.action_array,
                         sub_terms,
                     )
-                vals[sl], idx[sl] = bellman_step(
+                step = bellman_step(
                     self.problem,
                     self.bound,
                     self.sample_values[stage + 1],
                     gram,
                     self.problem.action_array,
                     sub_terms,
-                    extra_values=None
+                    support_values=None
                     if self.support_values is None
                     else self.support_values[stage + 1],
                     tiebreak=qn,
                 )
+                vals[sl], idx[sl] = step.values, step.policy
         finally:
-            _release(self.bound)
+            self.bound.release()
         return vals, idx
 
     def value(self, states, stage: int = 0, *, radius: float | None = None) -> np.ndarray:

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from kdrc._version import __version__
+from kdrc.ambiguity.calibration import RadiusCalibration
 from kdrc.config.schema import (
     Config,
     config_from_result,
@@ -58,6 +59,7 @@ from kdrc.config.schema import (
     resolve_config,
     resolved_ambiguity,
 )
+from kdrc.control.bounds import ValueBounds
 from kdrc.core.errors import KdrcError, ResultError
 from kdrc.core.provenance import run_metadata
 from kdrc.core.transitions import Transitions
@@ -399,6 +401,7 @@ def save_result(
             "states": tr.states,
             "actions": tr.actions,
             "next_states": tr.next_states,
+            **_typed_arrays(result),
             "spec": np.asarray(json.dumps(_jsonable(spec))),
         }
         try:
@@ -416,7 +419,7 @@ def save_result(
 
             files.extend(save_result_figures(result, tmp))
 
-        meta = dict(result.metadata)
+        meta = {**dict(result.metadata), **_typed_metadata(result)}
         stamp = run_metadata()
         saved = stamp.pop("created")  # "created" stays the solve's own time
         meta.update(
@@ -558,6 +561,7 @@ def read_result(directory: str | os.PathLike) -> dict[str, Any]:
     with contextlib.suppress(OSError, ValueError):
         metadata = json.loads((d / "metadata.json").read_text(encoding="utf-8"))
     return dict(
+        **_typed_fields(arrays, metadata),
         problem=problem,
         ambiguity=ambiguity,
         cme=cme,
@@ -571,6 +575,64 @@ def read_result(directory: str | os.PathLike) -> dict[str, Any]:
         support_values=arrays["support_values"] if "support_values" in arrays else None,
         tiebreak_values=arrays["tiebreak_values"] if "tiebreak_values" in arrays else None,
     )
+
+
+# ------------------------------------------------ the result's typed side records
+
+
+def _typed_arrays(result) -> dict[str, np.ndarray]:
+    """The arrays of a result's value bounds and radius calibration, for result.npz."""
+    out: dict[str, np.ndarray] = {}
+    if result.bounds is not None:
+        b = result.bounds
+        out.update(bounds_step=b.step, bounds_value=b.value, bounds_sup_gap=b.sup_gap)
+    if result.calibration is not None:
+        c = result.calibration
+        out.update(calibration_distances=c.distances, calibration_per_query=c.per_query)
+    return out
+
+
+def _typed_metadata(result) -> dict[str, Any]:
+    """The same records as JSON for metadata.json (readable without kdrc)."""
+    out: dict[str, Any] = {}
+    if result.diagnostics is not None:
+        out["ambiguity_diagnostics"] = dict(result.diagnostics)
+    if result.bounds is not None:
+        b = result.bounds
+        out["bellman_bounds"] = {"side": b.side, "values": b.step}
+        out["value_bounds"] = {"side": b.side, "values": b.value, "sup_gap": b.sup_gap}
+    if result.calibration is not None:
+        out["radius_calibration"] = result.calibration.to_dict()
+    return out
+
+
+def _typed_fields(arrays: Mapping[str, np.ndarray], metadata: Mapping[str, Any]) -> dict:
+    """``bounds``, ``diagnostics`` and ``calibration`` of a saved result."""
+    bounds = calibration = None
+    if "bounds_step" in arrays:
+        bounds = ValueBounds(
+            side=str(metadata.get("value_bounds", {}).get("side", "upper")),
+            step=arrays["bounds_step"],
+            value=arrays["bounds_value"],
+            sup_gap=arrays["bounds_sup_gap"],
+        )
+    cal = metadata.get("radius_calibration")
+    if "calibration_distances" in arrays and isinstance(cal, Mapping):
+        calibration = RadiusCalibration(
+            radius=float(cal["radius"]),
+            confidence=float(cal["confidence"]),
+            distances=arrays["calibration_distances"],
+            per_query=arrays["calibration_per_query"],
+            uniform=bool(cal["uniform"]),
+            replicates=int(cal["replicates"]),
+            seed=int(cal["seed"]),
+        )
+    diag = metadata.get("ambiguity_diagnostics")
+    return {
+        "bounds": bounds,
+        "calibration": calibration,
+        "diagnostics": dict(diag) if isinstance(diag, Mapping) else None,
+    }
 
 
 # ----------------------------------------------------------------- equality

@@ -1,5 +1,15 @@
 """Specifications of control problems: safe sets, safety, reach-avoid and cost.
 
+A problem also says what its dynamic programme means, in one place: its
+terminal value, how a worst-case expectation becomes a Q-value, which action is
+best, and how the best Q-value becomes the stage's value.  Both the robust DP
+(:mod:`kdrc.control`) and the exact grid DP (:mod:`kdrc.reference`) call these
+methods; neither branches on the problem's type.
+
+Safety: ``v_N = 1_S``, ``v_k = 1_S · clip(max_a inf_P E_P[v_{k+1}], 0, 1)``.
+Reach-avoid: ``v_N = 1_T``, ``v_k = 1_T + 1_{S∖T} · clip(max_a inf_P E_P[v_{k+1}], 0, 1)``.
+Cost: ``v_N = g``, ``v_k = min_a c(x, a) + sup_P E_P[v_{k+1}]``.
+
 Horizon convention (used everywhere in kdrc): ``horizon = N`` counts
 *transitions*.  A safety problem with horizon N asks that the N + 1 states
 ``x_0, ..., x_N`` all lie in the safe set; a policy has decisions at stages
@@ -10,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -95,9 +105,35 @@ def _horizon(h) -> int:
 
 
 @dataclass(frozen=True, eq=False)
+class StageTerms:
+    """What a Bellman backup needs to know about its query states besides the values.
+
+    Made by :meth:`SafetyProblem.terms` (and the other problems' ``terms``); the
+    arrays are indexed by query state.
+    """
+
+    inside: np.ndarray | None = None  # safe-set membership (n,)
+    target: np.ndarray | None = None  # target membership (n,), reach-avoid only
+    stage_cost: np.ndarray | None = None  # c(x, a) (n, M), cost problems only
+    terminal: np.ndarray | None = None  # v_N (n,)
+
+    def rows(self, sl: slice | np.ndarray) -> StageTerms:
+        """The terms of the queries ``sl``."""
+        return StageTerms(
+            *(
+                None if a is None else a[sl]
+                for a in (self.inside, self.target, self.stage_cost, self.terminal)
+            )
+        )
+
+
+@dataclass(frozen=True, eq=False)
 class _Problem:
     horizon: int
     actions: tuple[tuple[float, ...], ...]
+
+    #: True: the best action maximises (a probability); False: it minimises (a cost)
+    maximize: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", _horizon(self.horizon))
@@ -107,6 +143,38 @@ class _Problem:
     def action_array(self) -> np.ndarray:
         """The finite action set as an (M, p) array."""
         return np.asarray(self.actions, dtype=float)
+
+    @property
+    def sense(self) -> Literal["inf", "sup"]:
+        """The adversary's side: ``"inf"`` lowers a probability, ``"sup"`` raises a cost."""
+        return "inf" if self.maximize else "sup"
+
+    @property
+    def state_sets(self) -> dict[str, StateSet]:
+        """The problem's state sets by name (their dimensions must match the data's)."""
+        return {}
+
+    # -- the dynamic programme (see the module docstring)
+    def terms(self, states: np.ndarray) -> StageTerms:
+        """Everything a backup at ``states`` (n, d) needs besides the values."""
+        raise NotImplementedError
+
+    def q_values(self, expectations: np.ndarray, terms: StageTerms) -> np.ndarray:
+        """Q-values from the (worst-case) expectations of the next values, (n, M, ...)."""
+        return expectations
+
+    def best(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The best Q-value over the actions (axis 1) and its index: ``(best, index)``."""
+        idx = np.argmax(q, axis=1) if self.maximize else np.argmin(q, axis=1)
+        return np.take_along_axis(q, np.expand_dims(idx, 1), 1).squeeze(1), idx
+
+    def continues(self, terms: StageTerms) -> np.ndarray | None:
+        """Rows whose backed-up value the recursion keeps (None: every row)."""
+        return None
+
+    def stage_values(self, best: np.ndarray, terms: StageTerms) -> np.ndarray:
+        """The stage's values from the best Q-value per row, (n, ...)."""
+        return best
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,6 +188,21 @@ class SafetyProblem(_Problem):
         super().__post_init__()
         if self.safe_set is None:
             raise InputError("a safety problem needs a safe_set")
+
+    @property
+    def state_sets(self) -> dict[str, StateSet]:
+        return {"safe_set": self.safe_set}
+
+    def terms(self, states: np.ndarray) -> StageTerms:
+        inside = self.safe_set.contains(states)
+        return StageTerms(inside=inside, terminal=inside.astype(float))
+
+    def continues(self, terms: StageTerms) -> np.ndarray:
+        return terms.inside
+
+    def stage_values(self, best: np.ndarray, terms: StageTerms) -> np.ndarray:
+        keep = _expand(self.continues(terms), best.ndim)
+        return np.where(keep, np.clip(best, 0.0, 1.0), 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,6 +218,23 @@ class ReachAvoidProblem(_Problem):
         super().__post_init__()
         if self.safe_set is None or self.target is None:
             raise InputError("a reach-avoid problem needs a safe_set and a target")
+
+    @property
+    def state_sets(self) -> dict[str, StateSet]:
+        return {"safe_set": self.safe_set, "target": self.target}
+
+    def terms(self, states: np.ndarray) -> StageTerms:
+        target = self.target.contains(states)
+        inside = self.safe_set.contains(states)
+        return StageTerms(inside=inside, target=target, terminal=target.astype(float))
+
+    def continues(self, terms: StageTerms) -> np.ndarray:
+        return terms.inside & ~terms.target
+
+    def stage_values(self, best: np.ndarray, terms: StageTerms) -> np.ndarray:
+        keep = _expand(self.continues(terms), best.ndim)
+        vals = np.where(keep, np.clip(best, 0.0, 1.0), 0.0)
+        return np.where(_expand(terms.target, best.ndim), 1.0, vals)
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,6 +281,8 @@ class CostProblem(_Problem):
     terminal_cost: Callable[[np.ndarray], np.ndarray] | None = None
     kind: Literal["cost"] = "cost"
 
+    maximize: ClassVar[bool] = False
+
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.stage_cost is None:
@@ -194,6 +296,18 @@ class CostProblem(_Problem):
     def stage(self, states: np.ndarray, action: Sequence[float]) -> np.ndarray:
         A = np.repeat(np.asarray(action, dtype=float)[None, :], states.shape[0], 0)
         return np.asarray(self.stage_cost(states, A), dtype=float).reshape(-1)
+
+    def terms(self, states: np.ndarray) -> StageTerms:
+        cost = np.stack([self.stage(states, a) for a in self.actions], axis=1)
+        return StageTerms(stage_cost=cost, terminal=self.terminal(states))
+
+    def q_values(self, expectations: np.ndarray, terms: StageTerms) -> np.ndarray:
+        return _expand(terms.stage_cost, expectations.ndim) + expectations
+
+
+def _expand(a: np.ndarray, ndim: int) -> np.ndarray:
+    """``a`` with trailing axes added up to ``ndim`` (rows and actions lead; radii follow)."""
+    return a.reshape(a.shape + (1,) * (ndim - a.ndim))
 
 
 Problem = SafetyProblem | ReachAvoidProblem | CostProblem
