@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 
 from kdrc.core.errors import InputError, ShapeError
 from kdrc.kernels.base import Gaussian
+from kdrc.solvers._support_records import _factor_from_gram
 from kdrc.solvers.mmd_support import (
     SupportProblem,
-    _factor_from_gram,
     pivoted_cholesky,
     support_worst_case,
 )
@@ -304,7 +304,7 @@ def test_spd_system_solves_and_survives_bad_members():
     """The IPMs' factored Newton systems: exact on SPD members (vs numpy's LU
     solve, to round-off), a shifted factor on a PSD-singular or indefinite one,
     and a finite diagonal fallback on a non-finite one, without failing the batch."""
-    from kdrc.solvers.mmd_support import _SPDSystem
+    from kdrc.solvers._ipm import _SPDSystem
 
     rng = np.random.default_rng(3)
     s = 12

@@ -50,13 +50,9 @@ import scipy.linalg
 from threadpoolctl import threadpool_limits
 
 from kdrc.core.errors import InputError, ShapeError
-from kdrc.solvers.mmd_support import (
-    RADIUS_FLOOR,
-    SupportProblem,
-    _check_solve_args,
-    _conservative,
-    _widen,
-)
+from kdrc.solvers._colgen import _widen
+from kdrc.solvers._support_records import _check_solve_args, _conservative
+from kdrc.solvers.mmd_support import RADIUS_FLOOR, SupportProblem
 
 __all__ = ["PathSolution", "SupportPath"]
 
