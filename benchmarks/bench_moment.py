@@ -34,8 +34,8 @@ from threadpoolctl import threadpool_limits
 
 import kdrc.ambiguity.sets as ambiguity_module
 from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
-from kdrc import _moment
 from kdrc.control.dp import solve
+from kdrc.solvers import _moment_1d
 
 
 def main() -> None:
@@ -93,7 +93,7 @@ def main() -> None:
         for cl in calls:
             sense = cl["kw"].get("sense", "inf")
             vs = cl["v"] if sense == "inf" else -cl["v"]
-            vals, _, _, _, _, bound = _moment._lp_1d(
+            vals, _, _, _, _, bound = _moment_1d._lp_1d(
                 vs,
                 cl["Z"][:, 0],
                 cl["mean"][:, 0],
@@ -127,13 +127,13 @@ def main() -> None:
 
         warm_s, warm_diff = None, 0.0
         if args.warm:
-            warms: dict[tuple, _moment.MomentWarmStart] = {}
+            warms: dict[tuple, _moment_1d.MomentWarmStart] = {}
             n_act = len(problem.actions)
             t0 = time.perf_counter()
             outs = []
             for i, cl in enumerate(calls):
                 key = (i % n_act, cl["kw"].get("sense", "inf"))
-                w = warms.setdefault(key, _moment.MomentWarmStart())
+                w = warms.setdefault(key, _moment_1d.MomentWarmStart())
                 kw = {**cl["kw"], "warm": w}
                 outs.append(
                     original(cl["v"], cl["Z"], cl["mean"], cl["cov"], cl["b"], cl["c"], **kw)

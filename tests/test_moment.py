@@ -192,7 +192,8 @@ def test_simplex_matches_highs(sense, seed, m, q, b, c, kw):
 
 
 def test_simplex_restoration_is_the_phase_one_lp():
-    from kdrc.solvers.moment import _phase1, _restoration_1d
+    from kdrc.solvers._moment_highs import _phase1
+    from kdrc.solvers._moment_simplex import _restoration_1d
 
     rng = np.random.default_rng(20)
     for _ in range(10):
@@ -271,7 +272,7 @@ def test_batch_and_tol_errors():
 
 def test_simplex_falls_back_to_highs(monkeypatch):
     # queries the vectorised simplex does not certify are solved by HiGHS, with a dual bound
-    import kdrc.solvers.moment as mom
+    import kdrc.solvers._moment_1d as mom  # where _lp_1d looks _cg_1d up
 
     def broken(line, mh, S, bq, basis, pool, tol_rc, **kw):
         n = mh.size
