@@ -17,14 +17,14 @@ from scipy import integrate, special, stats
 
 from kdrc.core.errors import InputError, NotFittedError, ShapeError
 from kdrc.core.problems import Box, CostProblem, Predicate, ReachAvoidProblem, SafetyProblem
+from kdrc.reference.grid import _transition_matrices
 from kdrc.reference.groundtruth import (
     GridDPResult,
     MonteCarloResult,
-    _transition_matrices,
-    _wilson,
     grid_dp,
     monte_carlo,
 )
+from kdrc.reference.montecarlo import _wilson
 from kdrc.reference.systems import TCL, AdditiveNoiseSystem
 
 S = Box((-1.0,), (1.0,))
@@ -505,7 +505,7 @@ def test_bad_monte_carlo_input_is_rejected():
 def _hermite_reference(cme, system, x, a, nodes: int):
     """‖ψ̂ − ψ‖² by Gauss–Hermite quadrature of both expectations (no closed form):
     E f(X⁺) over the true normal law of X⁺, on a tensor rule in the state dimensions."""
-    from kdrc.reference.groundtruth import _marginals
+    from kdrc.reference._axes import _marginals
 
     t, w = np.polynomial.hermite.hermgauss(nodes)
     d = cme.transitions_.state_dim
