@@ -1,4 +1,9 @@
-"""Known systems and exact ground truth: grid dynamic programming, Monte Carlo rollouts."""
+"""Known systems and exact ground truth: grid dynamic programming, Monte Carlo rollouts.
+
+:mod:`~kdrc.reference.groundtruth` exports the ground truth, defined in
+:mod:`~kdrc.reference.grid` (1-D), :mod:`~kdrc.reference.grid_nd` (N-D, with
+``_axes``), :mod:`~kdrc.reference.montecarlo` and :mod:`~kdrc.reference.cme_error`.
+"""
 
 from kdrc.reference.groundtruth import (
     embedding_error,
