@@ -30,6 +30,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import pytest
 
 import kdrc
@@ -153,7 +154,10 @@ def test_readme_examples_run(tmp_path, monkeypatch):
         if lang == "python":
             code = substitute(code, PYTHON_SIZES, used)
             # blank lines keep README line numbers in tracebacks
-            exec(compile("\n" * (line - 1) + code, str(README), "exec"), namespace)
+            try:
+                exec(compile("\n" * (line - 1) + code, str(README), "exec"), namespace)
+            finally:
+                plt.close("all")  # the figures the quick start draws
             ran_python += 1
         elif lang == "sh":
             for cmd_line, command in shell_commands(code, line):
