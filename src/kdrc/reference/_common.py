@@ -31,12 +31,9 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
 
 
 def _kind(problem) -> str:
-    if isinstance(problem, SafetyProblem):
-        return "safety"
-    if isinstance(problem, ReachAvoidProblem):
-        return "reach-avoid"
-    if isinstance(problem, CostProblem):
-        return "cost"
+    """The problem's kind, after checking it is one of kdrc's problems."""
+    if isinstance(problem, SafetyProblem | ReachAvoidProblem | CostProblem):
+        return problem.kind
     raise InputError(
         "problem must be a SafetyProblem, ReachAvoidProblem or CostProblem, "
         f"got {type(problem).__name__}"
@@ -44,9 +41,8 @@ def _kind(problem) -> str:
 
 
 def _check_problem_dims(problem, state_dim: int, action_dim: int) -> None:
-    for name in ("safe_set", "target"):
-        s = getattr(problem, name, None)
-        if s is not None and s.dim != state_dim:
+    for name, s in problem.state_sets.items():
+        if s.dim != state_dim:
             raise ShapeError(
                 f"problem {name} has dimension {s.dim}, system state_dim is {state_dim}"
             )
@@ -55,23 +51,25 @@ def _check_problem_dims(problem, state_dim: int, action_dim: int) -> None:
         raise ShapeError(f"problem actions have dimension {p}, system action_dim is {action_dim}")
 
 
-def _backup(kind, Q, costs, policy, k, X, acts, cont, in_t, rows):
-    """One Bellman backup on the grid from the continuation values ``Q`` (M, cells):
-    the optimal action (or the given policy's) and the new values."""
-    if kind == "cost":
-        Q = Q + costs
-    if policy is not None:
-        j = _action_indices(policy, k, X, acts)
-    elif kind == "cost":
-        j = Q.argmin(axis=0)
+def _backup(problem, cont_values, terms, policy, k, X, acts):
+    """One Bellman backup on the grid from the continuation values (cells, M): the
+    optimal action (or the given policy's) and the new values, by the problem's own
+    semantics (:mod:`kdrc.core.problems`)."""
+    q = problem.q_values(cont_values, terms)
+    if policy is None:
+        best, j = problem.best(q)
     else:
-        j = Q.argmax(axis=0)
-    best = Q[j, rows]
-    if kind == "safety":
-        return np.where(cont, np.clip(best, 0.0, 1.0), 0.0), j
-    if kind == "reach-avoid":
-        return np.where(in_t, 1.0, np.where(cont, np.clip(best, 0.0, 1.0), 0.0)), j
-    return best, j
+        j = _action_indices(policy, k, X, acts)
+        best = q[np.arange(q.shape[0]), j]
+    return problem.stage_values(best, terms), j
+
+
+def _grid_value(problem, cont_values, terms, j=None) -> np.ndarray:
+    """Values at states from their continuation values (n, M): the best action's, or the
+    action ``j`` (n,) of an evaluated policy."""
+    q = problem.q_values(cont_values, terms)
+    best = problem.best(q)[0] if j is None else q[np.arange(q.shape[0]), j]
+    return problem.stage_values(best, terms)
 
 
 def _action_indices(

@@ -19,6 +19,7 @@ from kdrc.reference._common import (
     _backup,
     _check_problem_dims,
     _frozen,
+    _grid_value,
     _kind,
     _noise_window,
 )
@@ -142,32 +143,13 @@ class GridDPResult:
         k = self._stage(stage, self.horizon)
         X = as_matrix(states, "states", 1)
         prob = self.problem
+        terms = prob.terms(X)
         if k == self.horizon:
-            if self.kind == "safety":
-                return prob.safe_set.contains(X).astype(float)
-            if self.kind == "reach-avoid":
-                return prob.target.contains(X).astype(float)
-            return prob.terminal(X)
+            return terms.terminal
         x = X[:, 0]
         Q = _interp(x, self.centres, self.continuation[k])  # (M, n)
-        if self.kind == "cost":
-            Q = Q + np.stack([prob.stage(X, a) for a in self.actions])
-        if self.evaluated:
-            j = self.policy_index[k, self.cell_index(X)]
-            best = Q[j, np.arange(x.shape[0])]
-        elif self.kind == "cost":
-            best = Q.min(axis=0)
-        else:
-            best = Q.max(axis=0)
-        if self.kind == "cost":
-            return best
-        in_s = prob.safe_set.contains(X)
-        if self.kind == "safety":
-            out = np.where(in_s, best, 0.0)
-        else:
-            in_t = prob.target.contains(X)
-            out = np.where(in_t, 1.0, np.where(in_s, best, 0.0))
-        return np.clip(out, 0.0, 1.0)
+        j = self.policy_index[k, self.cell_index(X)] if self.evaluated else None
+        return _grid_value(prob, Q.T, terms, j)
 
 
 def _interp(x: np.ndarray, centres: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -380,27 +362,20 @@ def grid_dp(
         means.append(f)
     P = _transition_matrices(means, edges, noise, clamp=(kind == "cost"))
 
-    costs = cont = in_t = None  # what the backup of this kind does not use
-    if kind == "cost":
-        costs = np.stack([problem.stage(X, a) for a in acts])  # (M, cells)
-        check_finite(costs, "stage cost")
-        v = problem.terminal(X)
-        check_finite(v, "terminal cost")
-    else:
-        in_s = problem.safe_set.contains(X)
-        in_t = problem.target.contains(X) if kind == "reach-avoid" else np.zeros(cells, bool)
-        cont = in_s & ~in_t  # where the recursion continues
-        v = (in_t if kind == "reach-avoid" else in_s).astype(float)
+    terms = problem.terms(X)
+    if terms.stage_cost is not None:
+        check_finite(terms.stage_cost, "stage cost")
+    v = terms.terminal
+    check_finite(v, "terminal cost" if kind == "cost" else "terminal value")
 
     values = np.empty((N + 1, cells))
     pol = np.empty((N, cells), dtype=np.int64)
     conts = np.empty((N, M, cells))
     values[N] = v
-    rows = np.arange(cells)
     for k in range(N - 1, -1, -1):
         Q = np.stack([Pa @ v for Pa in P])  # (M, cells)
         conts[k] = Q
-        v, j = _backup(kind, Q, costs, policy, k, X, acts, cont, in_t, rows)
+        v, j = _backup(problem, Q.T, terms, policy, k, X, acts)
         values[k] = v
         pol[k] = j
 

@@ -23,7 +23,14 @@ from kdrc.reference._axes import (
     _factors,
     _means,
 )
-from kdrc.reference._common import Policy, _backup, _check_problem_dims, _frozen, _kind
+from kdrc.reference._common import (
+    Policy,
+    _backup,
+    _check_problem_dims,
+    _frozen,
+    _grid_value,
+    _kind,
+)
 
 #: Bytes of the per-action cell-probability factors grid_dp_nd keeps across stages.
 _ND_CACHE_BYTES = 512 * 1024**2
@@ -170,28 +177,12 @@ class GridDPNDResult:
         k = self._stage(stage, self.horizon)
         X = as_matrix(states, "states", self.dim)
         prob = self.problem
+        terms = prob.terms(X)
         if k == self.horizon:
-            if self.kind == "safety":
-                return prob.safe_set.contains(X).astype(float)
-            if self.kind == "reach-avoid":
-                return prob.target.contains(X).astype(float)
-            return prob.terminal(X)
+            return terms.terminal
         Q = self.continuation(X, k)
-        if self.kind == "cost":
-            Q = Q + np.stack([prob.stage(X, a) for a in self.actions], axis=1)
-        if self.evaluated:
-            j = self.policy_index[k].reshape(-1)[self.cell_index(X)]
-            best = Q[np.arange(X.shape[0]), j]
-        else:
-            best = Q.min(axis=1) if self.kind == "cost" else Q.max(axis=1)
-        if self.kind == "cost":
-            return best
-        in_s = prob.safe_set.contains(X)
-        if self.kind == "safety":
-            out = np.where(in_s, best, 0.0)
-        else:
-            out = np.where(prob.target.contains(X), 1.0, np.where(in_s, best, 0.0))
-        return np.clip(out, 0.0, 1.0)
+        j = self.policy_index[k].reshape(-1)[self.cell_index(X)] if self.evaluated else None
+        return _grid_value(prob, Q, terms, j)
 
 
 def _check_covered_nd(problem, kind: str, lo: np.ndarray, hi: np.ndarray) -> None:
@@ -345,26 +336,19 @@ def grid_dp_nd(
         Vp = np.ascontiguousarray(np.transpose(V, order))
         return np.concatenate([_contract(f, Vp) for f in cache[j]])
 
-    costs = cont = in_t = None  # what the backup of this kind does not use
-    if kind == "cost":
-        costs = np.stack([problem.stage(X, a) for a in acts])  # (M, G)
-        check_finite(costs, "stage cost")
-        v = problem.terminal(X)
-        check_finite(v, "terminal cost")
-    else:
-        in_s = problem.safe_set.contains(X)
-        in_t = problem.target.contains(X) if kind == "reach-avoid" else np.zeros(G, bool)
-        cont = in_s & ~in_t
-        v = (in_t if kind == "reach-avoid" else in_s).astype(float)
+    terms = problem.terms(X)
+    if terms.stage_cost is not None:
+        check_finite(terms.stage_cost, "stage cost")
+    v = terms.terminal
+    check_finite(v, "terminal cost" if kind == "cost" else "terminal value")
 
     values = np.empty((N + 1, G))
     pol = np.empty((N, G), dtype=np.int64)
     values[N] = v
-    rows = np.arange(G)
     for k in range(N - 1, -1, -1):
         Vg = v.reshape(shape)
         Q = np.stack([expectation(j, Vg) for j in range(M)])  # (M, G)
-        v, j = _backup(kind, Q, costs, policy, k, X, acts, cont, in_t, rows)
+        v, j = _backup(problem, Q.T, terms, policy, k, X, acts)
         values[k] = v
         pol[k] = j
 

@@ -171,15 +171,13 @@ def monte_carlo(
         res = np.zeros(X.shape[0])
         live = np.arange(X.shape[0])
         for k in range(N + 1):
-            in_s = problem.safe_set.contains(X)
-            if kind == "safety":
-                if k == N:
-                    res[live[in_s]] = 1.0
-                keep = in_s
-            else:
-                in_t = problem.target.contains(X)
-                res[live[in_t]] = 1.0
-                keep = in_s & ~in_t
+            # the problem's semantics on one path: what a state pays now (the terminal
+            # value at N; before N, the stage value with nothing to come: 1 in a
+            # reach-avoid target, else 0) and whether the path goes on
+            terms = problem.terms(X)
+            now = terms.terminal if k == N else problem.stage_values(np.zeros(X.shape[0]), terms)
+            res[live] = np.maximum(res[live], now)
+            keep = problem.continues(terms)
             live, X = live[keep], X[keep]
             if k == N or live.size == 0:
                 break
