@@ -1,17 +1,10 @@
 import numpy as np
 import pytest
-from scipy import stats
 
 from kdrc import (
-    TCL,
     Box,
-    ConditionalMeanEmbedding,
-    Delta,
-    Gaussian,
     MMDBall,
     SafetyProblem,
-    StateActionKernel,
-    sample_transitions,
     solve,
 )
 from kdrc.ambiguity.calibration import bootstrap_radius
@@ -21,9 +14,8 @@ ACTIONS = [[0.0], [1.0]]
 
 
 @pytest.fixture(scope="module")
-def cme():
-    tr = sample_transitions(TCL(noise=stats.norm(0, 0.4)), 600, lower=[19], upper=[22], seed=0)
-    return ConditionalMeanEmbedding(StateActionKernel(Gaussian(100.0), Delta())).fit(tr)
+def cme(tcl_cme):
+    return tcl_cme(600, seed=0)
 
 
 def test_bootstrap_distance_is_the_rkhs_distance_of_the_embeddings(cme):

@@ -2,10 +2,8 @@ import tracemalloc
 
 import numpy as np
 import pytest
-from scipy import stats
 
 from kdrc import (
-    TCL,
     Box,
     ConditionalMeanEmbedding,
     CubicSpline,
@@ -17,7 +15,6 @@ from kdrc import (
     MMDBall,
     SafetyProblem,
     StateActionKernel,
-    sample_transitions,
     solve,
 )
 from kdrc.core.errors import InputError
@@ -46,8 +43,8 @@ def test_random_fourier_features_approximate_the_kernel(kernel):
 
 
 @pytest.mark.parametrize("combine, action", [("product", Delta()), ("sum", CubicSpline())])
-def test_nystrom_path_values_match_exact_path(combine, action):
-    tr = sample_transitions(TCL(noise=stats.norm(0, 0.4)), 2000, lower=[19], upper=[22], seed=4)
+def test_nystrom_path_values_match_exact_path(combine, action, tcl_data):
+    tr = tcl_data(2000, seed=4)
     k = StateActionKernel(Gaussian(100.0), action, combine)
     exact = ConditionalMeanEmbedding(k, 1.0, bandwidth=None).fit(tr)
     low = ConditionalMeanEmbedding(k, 1.0, bandwidth=None, approximation=Nystrom(300)).fit(tr)
@@ -59,9 +56,9 @@ def test_nystrom_path_values_match_exact_path(combine, action):
     )  # normalised weights on the feature path too
 
 
-def test_low_rank_path_forms_no_m_by_m_array():
+def test_low_rank_path_forms_no_m_by_m_array(tcl_data):
     """m = 20000: an m x m float64 array is 3.2 GB; the whole fit + solve stays far below."""
-    tr = sample_transitions(TCL(noise=stats.norm(0, 0.4)), 20000, lower=[19], upper=[22], seed=5)
+    tr = tcl_data(20000, seed=5)
     cme = ConditionalMeanEmbedding(
         StateActionKernel(Gaussian(100.0), Delta()), approximation=Nystrom(200)
     )

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -17,9 +15,6 @@ from kdrc.solvers.mmd_support import (
     pivoted_cholesky,
     support_worst_case,
 )
-
-HAS_CVXPY = importlib.util.find_spec("cvxpy") is not None
-needs_cvxpy = pytest.mark.skipif(not HAS_CVXPY, reason="cvxpy is not installed")
 
 
 def _instance(seed: int, m: int, d: int = 1, gamma: float = 10.0, q: int = 4, noise=0.0):
@@ -64,7 +59,7 @@ def _check_certificates(sol, ref, sense, slack=2e-7):
 # ---------------------------------------------------------------------------
 
 
-@needs_cvxpy
+@pytest.mark.cvxpy
 @pytest.mark.parametrize("sense", ["inf", "sup"])
 @pytest.mark.parametrize(
     "seed,m,d,gamma", [(0, 12, 1, 10.0), (1, 30, 2, 10.0), (2, 45, 1, 50.0), (3, 60, 1, 1.0)]
@@ -82,7 +77,7 @@ def test_matches_cvxpy_in_simplex(seed, m, d, gamma, sense):
         _check_certificates(sol, refs, sense)
 
 
-@needs_cvxpy
+@pytest.mark.cvxpy
 @pytest.mark.parametrize("sense", ["inf", "sup"])
 @pytest.mark.parametrize("seed,m,gamma", [(4, 25, 10.0), (5, 50, 50.0)])
 def test_matches_cvxpy_signed_weights(seed, m, gamma, sense):
@@ -102,7 +97,7 @@ def test_matches_cvxpy_signed_weights(seed, m, gamma, sense):
         assert np.all(sol.gap[~ok] <= 1e-4)
 
 
-@needs_cvxpy
+@pytest.mark.cvxpy
 def test_low_rank_factor_matches_cvxpy():
     rng = np.random.default_rng(7)
     Z = np.sort(rng.uniform(0.0, 2.0, 80))

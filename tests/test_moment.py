@@ -11,7 +11,6 @@ from kdrc.core.errors import InputError, ShapeError
 from kdrc.solvers.moment import moment_directions, moment_worst_case
 
 HAS_CVXPY = importlib.util.find_spec("cvxpy") is not None
-needs_cvxpy = pytest.mark.skipif(not HAS_CVXPY, reason="cvxpy is not installed")
 
 
 def _scalar(seed: int, m: int = 40, q: int = 5):
@@ -36,7 +35,7 @@ def _cvxpy_lp(Z, v, mean, var, b, c, sense):
     return float(prob.value)
 
 
-@needs_cvxpy
+@pytest.mark.cvxpy
 @pytest.mark.parametrize("sense", ["inf", "sup"])
 @pytest.mark.parametrize("batch", ["block", "loop"])
 @pytest.mark.parametrize("b,c", [(0.1, 1.5), (0.0, 1.0), (0.3, 4.0)])
@@ -61,7 +60,7 @@ def test_block_equals_loop_and_weights_feasible():
     np.testing.assert_allclose(W @ v, a.values, atol=1e-9)
 
 
-@needs_cvxpy
+@pytest.mark.cvxpy
 def test_b_zero_large_c_is_mean_only():
     import cvxpy as cp
 

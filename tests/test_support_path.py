@@ -8,7 +8,6 @@ bracket the optimum and its gap must meet the tolerance it was given.
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
 
 import numpy as np
@@ -18,9 +17,6 @@ from kdrc.core.errors import InputError, ShapeError
 from kdrc.kernels.base import Gaussian
 from kdrc.solvers.mmd_support import SupportProblem, pivoted_cholesky
 from kdrc.solvers.support_path import SupportPath
-
-HAS_CVXPY = importlib.util.find_spec("cvxpy") is not None
-needs_cvxpy = pytest.mark.skipif(not HAS_CVXPY, reason="cvxpy is not installed")
 
 
 def _path_instance(seed: int = 0, m: int = 120, q: int = 90, gamma: float = 40.0):
@@ -49,7 +45,7 @@ def _cvxpy_value(F, b, v, rho, sense):
     return float(prob.value)
 
 
-@needs_cvxpy
+@pytest.mark.cvxpy
 @pytest.mark.parametrize("sense", ["inf", "sup"])
 def test_path_bounds_bracket_cvxpy(sense):
     # asked for 1e-7 (the anchors' column generation may stop a little short of it):
