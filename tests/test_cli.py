@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from issue_example import EXAMPLE
+from cli_issue_problem_file import EXAMPLE
 from kdrc import load_result, read_transitions
 from kdrc.cli.app import app
 

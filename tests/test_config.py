@@ -10,7 +10,7 @@ import pytest
 import tomli_w
 
 import kdrc.ambiguity.sets as ambiguity_module
-from issue_example import EXAMPLE
+from cli_issue_problem_file import EXAMPLE
 from kdrc import (
     TCL,
     ConditionalMeanEmbedding,

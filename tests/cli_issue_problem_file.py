@@ -1,4 +1,5 @@
-"""The problem file of the CLI issue, verbatim: it must work as written."""
+"""The TCL safety problem file (TOML) of the CLI issue, verbatim, as ``EXAMPLE``: the CLI and
+config tests check that it works as written."""
 
 EXAMPLE = """\
 [data]
