@@ -13,10 +13,9 @@ import pytest
 from matplotlib.axes import Axes
 from matplotlib.collections import PathCollection, QuadMesh
 from matplotlib.patches import Rectangle
-from scipy import stats
 
 from kdrc import (
-    AdditiveNoiseSystem,
+    SYSTEMS,
     Box,
     ConditionalMeanEmbedding,
     CostProblem,
@@ -47,6 +46,7 @@ SAFE = Box((19.0,), (22.0,))
 TARGET = Box((20.0,), (21.0,))
 ACTIONS = [[0.0], [1.0]]
 POINTS = np.linspace(22.5, 18.5, 9)[:, None]  # descending: the plots must sort
+DI_SAFE = Box((-0.8, -0.8), (0.8, 0.8))
 
 
 @pytest.fixture(scope="module")
@@ -63,23 +63,19 @@ def safety(cme):
 
 @pytest.fixture(scope="module")
 def results_2d():
-    """The same 2-D result on a 4 x 3 tensor grid and on scattered points."""
-    system = AdditiveNoiseSystem(
-        drift=lambda x, a: 0.9 * x + 0.1 * a,
-        noise=stats.norm(0, 0.05),
-        state_dim=2,
-        action_dim=1,
-        actions=((0.0,), (1.0,)),
+    """The double integrator (safe set [-1, 1]², three accelerations): one result on a
+    4 x 3 tensor grid given in reverse order, one on scattered points."""
+    di = SYSTEMS["double-integrator"]
+    tr = sample_transitions(
+        di(), 90, lower=di.lower, upper=di.upper, seed=2, state_names=di.state_names
     )
-    tr = sample_transitions(system, 80, lower=[0, 0], upper=[1, 1], seed=2)
-    cme = ConditionalMeanEmbedding(
-        StateActionKernel(Gaussian(20.0)), regularization=0.01, bandwidth=None
-    ).fit(tr)
-    prob = SafetyProblem(horizon=2, actions=ACTIONS, safe_set=Box((0.1, 0.1), (0.9, 0.9)))
-    g = np.stack(np.meshgrid(np.linspace(0, 1, 4), np.linspace(0, 1, 3), indexing="ij"), -1)
+    kernel = StateActionKernel(Gaussian(25.0), Delta())
+    cme = ConditionalMeanEmbedding(kernel, regularization=0.2, bandwidth=None).fit(tr)
+    prob = SafetyProblem(horizon=2, actions=di().actions, safe_set=DI_SAFE)
+    g = np.stack(np.meshgrid(np.linspace(-1, 1, 4), np.linspace(-1, 1, 3), indexing="ij"), -1)
     grid = solve(prob, cme, MMDBall((0.0, 0.01)), points=g.reshape(-1, 2)[::-1])
-    scattered = solve(prob, cme, MMDBall((0.0, 0.01)), points=[[0.2, 0.3], [0.5, 0.5], [0.7, 0.1]])
-    return grid, scattered
+    pts = [[-0.5, 0.3], [0.0, 0.0], [0.7, -0.9]]
+    return grid, solve(prob, cme, MMDBall((0.0, 0.01)), points=pts)
 
 
 def _spans(ax):
@@ -155,8 +151,9 @@ def test_values_2d_grid_mesh_matches_the_values(results_2d):
     assert len(fig.axes) == 2 and fig.axes[1].get_ylabel() == "safety probability"  # colorbar
     (box,) = [p for p in ax.patches if isinstance(p, Rectangle)]  # the safe set outlined
     assert not box.get_fill()
-    np.testing.assert_allclose([box.get_x(), box.get_y()], [0.1, 0.1], rtol=1e-15)
-    np.testing.assert_allclose([box.get_width(), box.get_height()], [0.8, 0.8], rtol=1e-15)
+    assert (box.get_x(), box.get_y()) == (-0.8, -0.8)
+    assert (box.get_width(), box.get_height()) == (1.6, 1.6)  # 0.8 - (-0.8) is exact
+    assert ax.get_xlabel() == "pos" and ax.get_ylabel() == "vel"
     with pytest.raises(
         InputError, match=r"radius 0\.5 was not solved; solved radii: \[0\.0, 0\.01"
     ):
@@ -219,6 +216,7 @@ def test_policy_2d_grid_and_scatter(results_2d):
     plot_policy(grid, ax=ax, stage=1, title="t")
     (mesh,) = [c for c in ax.collections if isinstance(c, QuadMesh)]
     assert sorted(np.asarray(mesh.get_array()).ravel()) == sorted(grid.policy_index[0, 1])
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["a0 = -1", "a0 = 0", "a0 = 1"]
     assert ax.get_title() == "t"
     _, ax = new_figure()
     plot_policy(scattered, ax=ax)
@@ -230,10 +228,10 @@ def test_policy_labels_of_vector_actions(results_2d):
     from dataclasses import replace
 
     grid, _ = results_2d
-    two = SafetyProblem(horizon=2, actions=[[0.0, 1.0], [1.5, 0.0]], safe_set=grid.problem.safe_set)
+    two = SafetyProblem(horizon=2, actions=[[0, 1], [1.5, 0], [0, 0]], safe_set=DI_SAFE)
     _, ax = new_figure()
     plot_policy(replace(grid, problem=two), ax=ax)
-    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["(0, 1)", "(1.5, 0)"]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["(0, 1)", "(1.5, 0)", "(0, 0)"]
 
 
 # ------------------------------------------------------ figures of many panels

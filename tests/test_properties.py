@@ -85,7 +85,7 @@ def _last_decision_stage_is_monotone(values, decreasing):
 @settings(max_examples=12, deadline=None)
 @given(data, radii, st.integers(1, 4))
 def test_safety_values_are_probabilities_and_fall_with_the_radius(tcl_cme, d, eps, horizon):
-    cme = tcl_cme(d["m"], d["seed"], d["sd"])
+    cme = tcl_cme(**d)
     prob = SafetyProblem(horizon=horizon, actions=ACTIONS, safe_set=SAFE)
     res = solve(prob, cme, MMDBall(eps), points=POINTS)
     for v in (res.values, res.sample_values):
@@ -105,7 +105,7 @@ def test_safety_values_are_probabilities_and_fall_with_the_radius(tcl_cme, d, ep
 def test_radius_zero_is_the_nominal_dp(tcl_cme, d, horizon):
     """ε = 0 of the MMD ball and the Nominal set are two code paths for one DP; 1e-12:
     the same expectations, the ball adding 0 · ‖v‖."""
-    cme = tcl_cme(d["m"], d["seed"], d["sd"])
+    cme = tcl_cme(**d)
     prob = SafetyProblem(horizon=horizon, actions=ACTIONS, safe_set=SAFE)
     ball = solve(prob, cme, MMDBall((0.0,)), points=POINTS)
     nom = solve(prob, cme, Nominal(), points=POINTS)
@@ -115,7 +115,7 @@ def test_radius_zero_is_the_nominal_dp(tcl_cme, d, horizon):
 @settings(max_examples=8, deadline=None)
 @given(data, radii, st.integers(1, 3))
 def test_reach_avoid_values_are_probabilities_one_on_the_target(tcl_cme, d, eps, horizon):
-    cme = tcl_cme(d["m"], d["seed"], d["sd"])
+    cme = tcl_cme(**d)
     prob = ReachAvoidProblem(horizon=horizon, actions=ACTIONS, safe_set=SAFE, target=TARGET)
     res = solve(prob, cme, MMDBall(eps), points=POINTS)
     assert np.all((res.values >= 0.0) & (res.values <= 1.0))
@@ -128,7 +128,7 @@ def test_reach_avoid_values_are_probabilities_one_on_the_target(tcl_cme, d, eps,
 @given(data, radii, st.integers(1, 3))
 def test_cost_values_rise_with_the_radius_at_the_last_stage(tcl_cme, d, eps, horizon):
     """Costs: the worst case is a sup, ⟨v, ψ̂⟩ + ε‖v‖, so the last stage rises with ε."""
-    cme = tcl_cme(d["m"], d["seed"], d["sd"])
+    cme = tcl_cme(**d)
     cost = QuadraticCost((20.5,), 1.0, [[0.1]])
     prob = CostProblem(horizon=horizon, actions=ACTIONS, stage_cost=cost, terminal_cost=cost)
     res = solve(prob, cme, MMDBall(eps), points=POINTS)
