@@ -1,6 +1,7 @@
 import importlib.util
 
 import matplotlib
+import numpy as np
 import pytest
 from scipy import stats
 from threadpoolctl import threadpool_limits
@@ -28,6 +29,13 @@ def _single_threaded_blas():
     2-core CI machine this keeps runtimes predictable; results do not depend on it."""
     with threadpool_limits(1):
         yield
+
+
+@pytest.fixture
+def rng():
+    """A fresh ``numpy.random.default_rng(0)`` per test: a test's random data do not depend
+    on which tests ran before it (as they do with one module-level generator)."""
+    return np.random.default_rng(0)
 
 
 @pytest.fixture(scope="session")

@@ -18,10 +18,8 @@ from kdrc.kernels.base import (
     sq_dist,
 )
 
-rng = np.random.default_rng(0)
 
-
-def test_gaussian_matches_formula_per_dimension():
+def test_gaussian_matches_formula_per_dimension(rng):
     X, Y = rng.normal(size=(7, 3)), rng.normal(size=(5, 3))
     g = (0.5, 2.0, 10.0)
     K = Gaussian(g).matrix(X, Y)
@@ -44,7 +42,7 @@ def test_length_scale_constructor():
         (Matern52(0.7), lambda r: (1 + np.sqrt(5) * r + 5 * r**2 / 3) * np.exp(-np.sqrt(5) * r)),
     ],
 )
-def test_stationary_closed_forms(kernel, fn):
+def test_stationary_closed_forms(kernel, fn, rng):
     X, Y = rng.normal(size=(6, 2)), rng.normal(size=(4, 2))
     r = np.linalg.norm(X[:, None] - Y[None], axis=-1) / 0.7
     np.testing.assert_allclose(kernel.matrix(X, Y), fn(r), rtol=1e-12, atol=1e-15)
@@ -74,13 +72,13 @@ def test_gram_is_symmetric_psd(kernel, n, d, seed):
     assert np.linalg.eigvalsh(K).min() > -1e-9 * max(1.0, np.abs(K).max())
 
 
-def test_sq_dist_high_dimension_matches_direct():
+def test_sq_dist_high_dimension_matches_direct(rng):
     X, Y = rng.normal(size=(9, 12)), rng.normal(size=(8, 12))
     direct = ((X[:, None] - Y[None]) ** 2).sum(-1)
     np.testing.assert_allclose(sq_dist(X, Y), direct, rtol=1e-10, atol=1e-12)
 
 
-def test_blocked_matvec_equals_dense_product():
+def test_blocked_matvec_equals_dense_product(rng):
     X, Y, V = rng.normal(size=(103, 2)), rng.normal(size=(57, 2)), rng.normal(size=(57, 3))
     k = Gaussian(0.8)
     dense = k.matrix(X, Y) @ V
@@ -88,7 +86,7 @@ def test_blocked_matvec_equals_dense_product():
     np.testing.assert_allclose(gram_matvec(k, X, Y, V, max_bytes=8 * 57 * 4), dense, rtol=1e-13)
 
 
-def test_state_action_combinations():
+def test_state_action_combinations(rng):
     X, A = rng.normal(size=(5, 1)), np.array([[0.0], [1.0], [1.0], [0.0], [1.0]])
     kx, ka = Gaussian(2.0).matrix(X, X), CubicSpline().matrix(A, A)
     prod = StateActionKernel(Gaussian(2.0), CubicSpline(), "product").matrix(X, A, X, A)
