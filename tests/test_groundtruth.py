@@ -552,13 +552,12 @@ def test_embedding_error_matches_gauss_hermite_quadrature(dim):
         assert err[i, j] ** 2 == pytest.approx(ref, abs=1e-9)
 
 
-def test_embedding_error_bad_input():
+def test_embedding_error_bad_input(tcl_data):
     from kdrc import ConditionalMeanEmbedding, Delta, Gaussian, Laplacian, StateActionKernel
     from kdrc.reference.groundtruth import embedding_error
-    from kdrc.reference.systems import sample_transitions
 
-    system = TCL(noise=stats.norm(0.0, 0.4))
-    tr = sample_transitions(system, 60, lower=[19], upper=[22], seed=0)
+    system = TCL(noise=stats.norm(0.0, 0.4))  # the law of tcl_data
+    tr = tcl_data(60, seed=0)
     X, A = np.array([[20.0]]), np.array([[0.0], [1.0]])
     with pytest.raises(NotFittedError):
         embedding_error(ConditionalMeanEmbedding(), system, X, A)
