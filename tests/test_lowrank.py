@@ -212,7 +212,6 @@ def test_dense_factor_gives_up_with_numerical_error():
     assert len(calls) == 3  # the first try and two retries
 
 
-@pytest.mark.xfail(strict=True, reason="the message names a jitter ten times the last one tried")
 def test_dense_factor_error_names_the_largest_jitter_tried():
     # indefinite, mean diagonal 1; max_tries = 1 tries jitter 0, then 1e-10 · 1 = 1e-10
     G = np.array([[1.0, 2.0], [2.0, 1.0]])

@@ -147,7 +147,7 @@ def test_bad_action_sets(actions, error, match):
         SafetyProblem(horizon=2, actions=actions, safe_set=Box(0, 1))
 
 
-@pytest.mark.parametrize("horizon", [0, -1, 1.5, True, "3"])
+@pytest.mark.parametrize("horizon", [0, -1, 1.5, True, "3", None, float("nan"), float("inf")])
 def test_bad_horizons(horizon):
     with pytest.raises(InputError, match=r"horizon must be an integer >= 1 \(number"):
         SafetyProblem(horizon=horizon, actions=[0.0], safe_set=Box(0, 1))

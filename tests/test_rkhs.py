@@ -127,9 +127,9 @@ def test_errors():
     k, P, _, _, _ = _case(5, 10)
     with pytest.raises(NotFittedError, match="RKHSNorm is not fitted"):
         RKHSNorm(k, P, 1.0).norm(np.zeros(10))
-    with pytest.raises(ValueError, match="needs a kernel, points and a regularization"):
+    with pytest.raises(InputError, match="needs a kernel, points and a regularization"):
         RKHSNorm(k, P).fit()
-    with pytest.raises(ValueError, match="needs a kernel, points and a regularization"):
+    with pytest.raises(InputError, match="needs a kernel, points and a regularization"):
         RKHSNorm(points=P, regularization=1.0).fit()
     for bad in (0.0, -1.0, np.inf):
         with pytest.raises(InputError, match="RKHS-norm regularization λ' must be a finite number"):

@@ -99,7 +99,8 @@ def _actions(actions) -> tuple[tuple[float, ...], ...]:
 
 
 def _horizon(h) -> int:
-    if isinstance(h, bool) or int(h) != h or int(h) < 1:
+    ok = isinstance(h, int | np.integer | float | np.floating) and not isinstance(h, bool)
+    if not ok or not np.isfinite(h) or int(h) != h or int(h) < 1:
         raise InputError(f"horizon must be an integer >= 1 (number of transitions), got {h!r}")
     return int(h)
 

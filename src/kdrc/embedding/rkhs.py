@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kdrc.core.errors import NotFittedError, ShapeError
+from kdrc.core.errors import InputError, NotFittedError, ShapeError
 from kdrc.core.validation import as_matrix, positive
 from kdrc.embedding.cme import state_gram
 from kdrc.kernels.base import Kernel
@@ -63,7 +63,7 @@ class RKHSNorm:
         P = self.points if self.points is not None else points
         lam = self.regularization if self.regularization is not None else regularization
         if k is None or P is None or lam is None:
-            raise ValueError("RKHSNorm.fit needs a kernel, points and a regularization")
+            raise InputError("RKHSNorm.fit needs a kernel, points and a regularization")
         lam = positive(lam, "RKHS-norm regularization λ'")
         P = as_matrix(P, "norm points", k.dim)
         self.kernel_, self.points_, self.lambda_ = k, P, lam

@@ -170,19 +170,21 @@ def dense_factor(
     factorisation leaves the matrix partially overwritten.  If every try fails,
     :class:`NumericalError`.
     """
-    jitter = 0.0
+    jitter, scale = 0.0, 1.0
     for attempt in range(max_tries + 1):
+        if attempt:  # the jitter of this retry: 1e-10 · |mean diag|, then tenfold
+            jitter = 1e-10 * scale if attempt == 1 else 10.0 * jitter
         G = build()
         diag = np.einsum("ii->i", G)
-        scale = float(np.mean(diag)) if diag.size else 1.0
+        if attempt == 0:
+            scale = abs(float(np.mean(diag))) if diag.size else 1.0
+            scale = scale if scale > 0 else 1.0
         diag += lam + jitter
         try:
             c = sla.cho_factor(G, lower=True, overwrite_a=True, check_finite=False)
             return DenseSolver(c, lam, jitter)
         except np.linalg.LinAlgError:
-            jitter = 1e-10 * scale if jitter == 0.0 else 10.0 * jitter
-            if attempt == max_tries:
-                break
+            continue
     raise NumericalError(
         f"Cholesky factorisation of the {what} + {lam:g} I failed even with jitter {jitter:g}; "
         "increase the regularisation"
