@@ -313,12 +313,13 @@ class ConditionalMeanEmbedding:
     convention : {"unscaled", "paper"}
         ``"unscaled"``: ``(K + λI)`` (the paper's experiment); ``"paper"``:
         ``(K + mλI)`` (Theorem 2).
-    bandwidth : "auto" or None
+    bandwidth : {"auto", "fixed"} or None
         ``"auto"`` (default) also selects the bandwidth of the state kernel
         *inside k_Y* (γ of a Gaussian, the length scale of a Laplacian or
         Matérn) by LOO, over length scales ``DEFAULT_LENGTH_FACTORS`` × the
         per-dimension std of the states; kernels without a bandwidth are kept.
-        The output kernel is unchanged.  None keeps the given bandwidth.
+        The output kernel is unchanged.  ``"fixed"`` (the problem file's word) or
+        None keeps the given bandwidth.
     normalize : bool
         Normalise the weights β(y) to sum to one (default True).  Without it,
         ridge shrinkage makes the weights sum to slightly less than one, and a
@@ -361,7 +362,7 @@ class ConditionalMeanEmbedding:
     kernel: StateActionKernel | None = None
     regularization: float | Literal["auto"] = "auto"
     convention: Convention = "unscaled"
-    bandwidth: Literal["auto"] | None = "auto"
+    bandwidth: Literal["auto", "fixed"] | None = "auto"
     normalize: bool = True
     selection_subsample: int = 1000
     seed: int = 0
@@ -381,8 +382,10 @@ class ConditionalMeanEmbedding:
             positive(self.regularization, "regularization λ")
         if self.factorization not in ("auto", "dense"):
             raise InputError(f"factorization must be 'auto' or 'dense', got {self.factorization!r}")
-        if self.bandwidth not in (None, "auto"):
-            raise InputError(f"bandwidth must be 'auto' or None, got {self.bandwidth!r}")
+        if self.bandwidth not in (None, "auto", "fixed"):
+            raise InputError(
+                f"bandwidth must be 'auto', 'fixed' or None (= 'fixed'), got {self.bandwidth!r}"
+            )
 
     def fit(self, transitions: Transitions) -> ConditionalMeanEmbedding:
         """Fit the embedding to ``transitions`` (one Cholesky factorisation)."""
