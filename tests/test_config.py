@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import tomli_w
 
-import kdrc.ambiguity.sets as ambiguity_module
 from issue_example import EXAMPLE
 from kdrc import (
     TCL,
@@ -26,6 +25,7 @@ from kdrc import (
     sample_transitions,
     write_transitions_csv,
 )
+from kdrc.ambiguity import AMBIGUITY_SETS
 from kdrc.config.schema import (
     Config,
     config_to_toml,
@@ -76,7 +76,7 @@ def test_example_reads_as_written(data_dir):
     assert k.state == Gaussian(100.0) and k.action == Delta() and k.combine == "product"
     cme = cfg.build_embedding()
     assert cme.regularization == "auto" and cme.convention == "unscaled"
-    assert cme.bandwidth is None  # an explicit state kernel keeps its γ
+    assert cme.bandwidth == "fixed"  # an explicit state kernel keeps its γ (the TOML word)
     prob = cfg.build_problem()
     assert isinstance(prob, SafetyProblem) and prob.horizon == 18
     assert prob.safe_set.lower == (19.0,) and prob.safe_set.upper == (22.0,)
@@ -372,7 +372,7 @@ def test_ambiguity_table_is_extensible(monkeypatch):
         def radii(self):
             return (0.0,)
 
-    monkeypatch.setitem(ambiguity_module.AMBIGUITY_SETS, "moment", Moment)
+    monkeypatch.setitem(AMBIGUITY_SETS, "moment", Moment)
     doc = _doc()
     doc["ambiguity"] = {"type": "moment", "b": 0.2, "c": 2.0}
     amb = _parse(doc).build_ambiguity()
