@@ -40,6 +40,7 @@ from kdrc.config.specs import (
     fail,
     got,
     section,
+    spec_model,
     unknown_key,
 )
 from kdrc.core.errors import ConfigError
@@ -435,8 +436,13 @@ class AmbiguityConfig(SpecTable):
         if fixed is not None and data["radii"] == fixed:
             return {k: v for k, v in data.items() if k != "radii"}
         note = f" (type = {name!r} has the fixed radii {fixed}, got {data['radii']!r})"
-        allowed = cls.allowed_keys({"type": name})
+        allowed = tuple(spec_model(cls, name).model_fields)
         raise unknown_key("radii", allowed, note if fixed is not None else "")
+
+    @classmethod
+    def allowed_keys(cls, data: Mapping) -> tuple[str, ...]:
+        keys = super().allowed_keys(data)
+        return keys if "radii" in keys or "type" not in keys else (*keys, "radii")
 
 
 @section
