@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,6 +28,7 @@ from kdrc import (
     write_transitions_csv,
 )
 from kdrc.ambiguity import AMBIGUITY_SETS
+from kdrc.config import json_schema
 from kdrc.config.schema import (
     Config,
     config_to_toml,
@@ -35,6 +38,8 @@ from kdrc.config.schema import (
 )
 from kdrc.core.errors import ConfigError, DataError
 from kdrc.pipeline import solve_config
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # The problem file of the issue, verbatim.
 
@@ -552,3 +557,94 @@ def test_tensor_grid_in_two_dimensions(tmp_path):
     assert _parse(doc, tmp_path).grid().shape == (16, 2)
     doc.pop("output")  # default: the safe set widened, ⌊1000^(1/2)⌋ points per dimension
     assert _parse(doc, tmp_path).grid().shape == (31 * 31, 2)
+
+
+# ------------------------------------------------- registry-driven ambiguity sets
+
+
+@dataclasses.dataclass(frozen=True)
+class TVBall:
+    """A set registered by a test: its keys come from these fields, with no edit to config."""
+
+    radii: tuple[float, ...] = (0.0, 0.1)
+    scale: float = 1.0
+    name: str = dataclasses.field(default="tv-ball", init=False)
+
+    def bind(self, cme, actions=None):
+        return MMDBall(radii=tuple(self.scale * r for r in self.radii)).bind(cme, actions)
+
+
+def test_a_registered_set_is_read_written_and_resolved(monkeypatch, data_dir):
+    monkeypatch.setitem(AMBIGUITY_SETS, "tv-ball", TVBall)
+    doc = _doc()
+    doc["ambiguity"] = {"type": "tv-ball", "radii": [0.0, 0.02]}
+    doc["problem"]["horizon"] = 3
+    cfg = parse_config(doc, base_dir=data_dir, source="problem.toml")
+    assert cfg.build_ambiguity() == TVBall(radii=(0.0, 0.02))
+    text = config_to_toml(cfg, relative_to=data_dir)
+    assert 'type = "tv-ball"' in text
+    back = parse_config(tomli_w_round(cfg, data_dir), base_dir=data_dir, source="problem.toml")
+    assert back == cfg
+    # a solved result writes its set back, every field explicit
+    res = solve_config(cfg)
+    resolved = resolve_config(cfg, res)
+    assert dict(resolved.ambiguity.params) == {"radii": (0.0, 0.02), "scale": 1.0}
+    again = parse_config(tomli_w_round(resolved, data_dir), base_dir=data_dir)
+    assert again.build_ambiguity() == TVBall(radii=(0.0, 0.02), scale=1.0)
+    # its fields' types are checked like the built-in sets'
+    doc["ambiguity"] = {"type": "tv-ball", "scale": "big"}
+    assert "ambiguity.scale: expected a number, got a string ('big')" in _error(doc)
+    doc["ambiguity"] = {"type": "tv-ball", "radii": [-1.0]}
+    assert "ambiguity.radii[0]: expected a number >= 0" in _error(doc)
+    doc["ambiguity"] = {"type": "tv-ball", "norm": {}}
+    assert "allowed in [ambiguity]: radii, scale, type" in _error(doc)
+    # and it is in the JSON Schema
+    names = [o["properties"]["type"]["const"] for o in _ambiguity_schema(json_schema())]
+    assert "tv-ball" in names
+
+
+def test_nominal_accepts_its_fixed_radius():
+    doc = _doc()
+    doc["ambiguity"] = {"type": "nominal", "radii": [0.0]}
+    cfg = _parse(doc)
+    assert isinstance(cfg.build_ambiguity(), Nominal) and cfg.ambiguity.params == ()
+    del doc["ambiguity"]["radii"]
+    assert _parse(doc) == cfg
+    doc["ambiguity"]["radii"] = [0.0, 0.05]
+    msg = _error(doc)
+    for f in ("unknown key 'ambiguity.radii'", "'nominal'", "fixed radii [0.0]", "[0.0, 0.05]"):
+        assert f in msg, (f, msg)
+
+
+# ------------------------------------------------------------------- JSON Schema
+
+
+def _ambiguity_schema(schema: dict) -> list[dict]:
+    return schema["$defs"]["AmbiguityConfig"]["anyOf"]
+
+
+def test_committed_json_schema_is_the_generated_one():
+    """docs/problem.schema.json is json_schema(); regenerate it with
+    ``python -c "import json, kdrc.config as c; print(json.dumps(c.json_schema(), indent=2))"
+    > docs/problem.schema.json`` after changing the schema."""
+    committed = json.loads((ROOT / "docs" / "problem.schema.json").read_text(encoding="utf-8"))
+    assert committed == json_schema()
+
+
+def test_json_schema_describes_the_file():
+    schema = json_schema()
+    assert schema["required"] == ["data", "problem"]
+    assert set(schema["properties"]) == {
+        "data",
+        "kernel",
+        "embedding",
+        "problem",
+        "ambiguity",
+        "output",
+    }
+    assert schema["additionalProperties"] is False
+    names = {o["properties"]["type"]["const"] for o in _ambiguity_schema(schema)}
+    assert names == set(AMBIGUITY_SETS)
+    emb = schema["$defs"]["EmbeddingConfig"]["properties"]
+    assert emb["bandwidth"]["enum"] == ["auto", "fixed"]  # the words of the API too
+    assert "null" not in json.dumps(schema)  # TOML has no null: optional keys are left out
