@@ -648,3 +648,37 @@ def test_json_schema_describes_the_file():
     emb = schema["$defs"]["EmbeddingConfig"]["properties"]
     assert emb["bandwidth"]["enum"] == ["auto", "fixed"]  # the words of the API too
     assert "null" not in json.dumps(schema)  # TOML has no null: optional keys are left out
+
+
+@pytest.mark.parametrize(
+    ("ambiguity", "fragment"),
+    [
+        (
+            {"type": "mmd-support", "support": [[19.0], ["a"]]},
+            "ambiguity.support[1][0]: expected a number, got a string ('a')",
+        ),
+        (
+            {"type": "mmd-support", "report_bounds": 1},
+            "ambiguity.report_bounds: expected true or false, got an integer (1)",
+        ),
+        (
+            {"type": "mmd-ball", "norm": {"regularization": -1}},
+            "ambiguity.norm.regularization: expected a number > 0, got an integer (-1)",
+        ),
+        ({"type": "mmd-ball", "radii": []}, "ambiguity.radii: expected a non-empty list, got []"),
+        ({"type": "moment", "c": 0.5}, "ambiguity: moment: c must be >= 1, got 0.5"),
+    ],
+)
+def test_set_parameters_are_typed_from_the_registered_class(ambiguity, fragment):
+    """Types come from the dataclass annotations; the class's own checks still run."""
+    doc = _doc()
+    doc["ambiguity"] = ambiguity
+    assert fragment in _error(doc)
+
+
+def test_mmd_support_grid_as_a_flat_list_for_1d_states():
+    doc = _doc()
+    doc["ambiguity"] = {"type": "mmd-support", "support": [19.0, 20.0]}
+    assert _parse(doc).build_ambiguity().support == ((19.0,), (20.0,))
+    doc["kernel"]["state"] = {"type": "gaussian", "gamma": 1.0, "length_scale": 1.0}
+    assert "kernel.state: give gamma or length_scale, not both" in _error(doc)

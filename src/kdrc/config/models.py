@@ -225,9 +225,13 @@ class KernelTable(SpecTable):
         "gaussian": {"length_scale": Union[Float, Vector]}  # noqa: UP007
     }
 
+    registry: ClassVar[Mapping[str, type]] = KERNELS
+
     @classmethod
-    def registry(cls) -> Mapping[str, type]:
-        return KERNELS
+    def check(cls, name: str, params: tuple[tuple[str, Any], ...]) -> None:
+        if {"gamma", "length_scale"} <= {k for k, _ in params}:
+            raise fail("give gamma or length_scale, not both")
+        super().check(name, params)
 
     def build(self) -> Any:
         return kernel_from_dict(dict(self), "kernel")
@@ -270,9 +274,7 @@ class ApproximationConfig(SpecTable):
         "tol": Positive,
     }
 
-    @classmethod
-    def registry(cls) -> Mapping[str, type]:
-        return APPROXIMATIONS
+    registry: ClassVar[Mapping[str, type]] = APPROXIMATIONS
 
 
 @section
@@ -418,15 +420,13 @@ class AmbiguityConfig(SpecTable):
         RKHSNorm: NormConfig,
     }
 
-    @classmethod
-    def registry(cls) -> Mapping[str, type]:
-        return AMBIGUITY_SETS
+    registry: ClassVar[Mapping[str, type]] = AMBIGUITY_SETS
 
     @classmethod
     def drop_keys(cls, name: str, data: dict) -> dict:
         """``radii`` of a set whose radii are fixed (nominal: [0.0]) is accepted when it
         equals them, so a file keeps its radii when its type is switched."""
-        spec = cls.registry()[name]
+        spec = cls.registry[name]
         if "radii" not in data or "radii" in {f.name for f in dataclasses.fields(spec)}:
             return data
         try:

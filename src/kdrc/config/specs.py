@@ -40,7 +40,7 @@ from pydantic import (
 from pydantic import dataclasses as pdc
 from pydantic_core import ArgsKwargs, PydanticCustomError
 
-from kdrc.core.errors import ConfigError
+from kdrc.core.errors import ConfigError, KdrcError
 
 __all__ = [
     "Bool",
@@ -63,8 +63,8 @@ __all__ = [
 
 Int = Annotated[int, Strict()]
 Float = Annotated[float, Strict(), Field(allow_inf_nan=False)]
-Positive = Annotated[float, Strict(), Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Strict(), Field(ge=0, allow_inf_nan=False)]
+Positive = Annotated[float, Strict(), Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Strict(), Field(ge=0.0, allow_inf_nan=False)]
 Bool = Annotated[bool, Strict()]
 Str = Annotated[str, Strict()]
 
@@ -101,6 +101,8 @@ def _kind(v: Any) -> str:
 
 def got(v: Any) -> str:
     """``got a string ('x')``: what a value was, for an error message."""
+    if isinstance(v, dict | list | tuple) and not v:
+        return f"got {v!r}"
     return f"got {_kind(v)}" if isinstance(v, dict | list | tuple) else f"got {_kind(v)} ({v!r})"
 
 
@@ -227,7 +229,7 @@ def spec_model(table: type[SpecTable], name: str, spec: type | None = None) -> t
     values, ...) with the dataclass defaults; ``table.overrides`` names the few
     fields that need a special TOML form (by field name or annotated class).
     """
-    return _spec_model(table, name, spec if spec is not None else table.registry()[name])
+    return _spec_model(table, name, spec if spec is not None else table.registry[name])
 
 
 @section
@@ -242,6 +244,9 @@ class SpecTable(Section):
     type: str
     params: tuple[tuple[str, Any], ...] = ()
 
+    #: Type name -> specification class; read at each validation, so a class
+    #: registered later (``registry[name] = cls``) is accepted.
+    registry: ClassVar[Mapping[str, type]] = {}
     #: What the table describes (for messages), e.g. "kernel".
     what: ClassVar[str] = "specification"
     #: The type when the table gives none (None: ``type`` is required).
@@ -254,13 +259,8 @@ class SpecTable(Section):
     extra_keys: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
 
     @classmethod
-    def registry(cls) -> Mapping[str, type]:
-        """Type name -> specification class (read at each validation)."""
-        raise NotImplementedError
-
-    @classmethod
     def allowed_keys(cls, data: Mapping) -> tuple[str, ...]:
-        reg = cls.registry()
+        reg = cls.registry
         t = data.get("type", cls.default_type)
         if not isinstance(t, str) or t not in reg:
             return tuple(data)  # the type is reported by prepare
@@ -273,7 +273,7 @@ class SpecTable(Section):
 
     @classmethod
     def prepare(cls, data: dict, context: Mapping) -> dict:
-        reg = cls.registry()
+        reg = cls.registry
         t = data.get("type", cls.default_type)
         names = ", ".join(map(repr, sorted(reg)))
         if t is None:
@@ -305,7 +305,7 @@ class SpecTable(Section):
 
     def build(self) -> Any:
         """The specification object."""
-        return self.registry()[self.type](**self.kwargs())
+        return self.registry[self.type](**self.kwargs())
 
     def __iter__(self) -> Iterator[tuple[str, Any]]:
         """``("type", name)`` and the parameters: ``dict(table)`` is the table."""
@@ -321,7 +321,7 @@ class SpecTable(Section):
     def __get_pydantic_json_schema__(cls, core_schema, handler) -> dict:
         """One alternative per registered type, each from its :func:`spec_model`."""
         options = [
-            handler(spec_model(cls, t).__pydantic_core_schema__) for t in sorted(cls.registry())
+            handler(spec_model(cls, t).__pydantic_core_schema__) for t in sorted(cls.registry)
         ]
         return {
             "title": cls.__name__,
@@ -394,8 +394,8 @@ def _expected(e: Mapping) -> str:
         return f"one of {ctx['expected']}"
     if t in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
         op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<"}.get(t, "<=")
-        bound = next(iter(ctx.values()))
-        what = "an integer" if isinstance(e.get("input"), int) else "a number"
+        bound = next(iter(ctx.values()))  # an int bound for an integer, a float for a number
+        what = "an integer" if isinstance(bound, int) else "a number"
         return f"{what} {op} {_num(bound)}"
     if t == "too_short":
         return "a non-empty list"
@@ -453,15 +453,11 @@ def config_error(exc: ValidationError, source: str) -> ConfigError:
         return ConfigError(f"{source}: {msg}")
     if not path:
         return ConfigError(f"{source}: {msg}")
-    if "." not in path and "[" not in path and errors[0]["type"] == "missing":
-        return ConfigError(f"{source}: [{path}]: missing section (required)")
     return ConfigError(f"{source}: {path}: {msg}")
 
 
 def wrap_build(fn: Callable[[], Any], where: str, source: str) -> Any:
     """Call ``fn``; a library error becomes a :class:`ConfigError` naming ``where``."""
-    from kdrc.core.errors import KdrcError
-
     try:
         return fn()
     except ConfigError:
