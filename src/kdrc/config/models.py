@@ -43,7 +43,7 @@ from kdrc.config.specs import (
     spec_model,
     unknown_key,
 )
-from kdrc.core.errors import ConfigError
+from kdrc.core.errors import ConfigError, KdrcError
 from kdrc.core.problems import Box, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
 from kdrc.core.transitions import Transitions
 from kdrc.embedding.cme import ConditionalMeanEmbedding, default_state_kernel
@@ -355,7 +355,8 @@ class ProblemConfig(Section):
 
     @classmethod
     def allowed_keys(cls, data: Mapping) -> tuple[str, ...]:
-        keys = cls.KEYS.get(data.get("type"))  # type: ignore[arg-type]
+        t = data.get("type")
+        keys = cls.KEYS.get(t) if isinstance(t, str) else None
         return (*keys[0], *keys[1]) if keys else super().allowed_keys(data)
 
     @classmethod
@@ -431,7 +432,7 @@ class AmbiguityConfig(SpecTable):
             return data
         try:
             fixed = [float(r) for r in spec().radii]
-        except Exception:  # no default instance or no radii: radii is an unknown key
+        except (TypeError, AttributeError, KdrcError):  # no default instance or no radii
             fixed = None
         if fixed is not None and data["radii"] == fixed:
             return {k: v for k, v in data.items() if k != "radii"}

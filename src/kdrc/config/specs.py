@@ -169,7 +169,7 @@ class Section:
 def _hints(cls: type) -> dict[str, Any]:
     try:
         return typing.get_type_hints(cls)
-    except Exception:  # an annotation that does not resolve: treat the field as untyped
+    except (NameError, TypeError, AttributeError):  # unresolvable: the fields are untyped
         return {}
 
 
@@ -290,7 +290,7 @@ class SpecTable(Section):
             cls.check(t, params)
         except PydanticCustomError:
             raise
-        except Exception as exc:  # the class's own checks (its __post_init__)
+        except (KdrcError, TypeError, ValueError) as exc:  # the class's own checks
             raise fail(str(exc)) from None
         return {"type": t, "params": params}
 
