@@ -205,6 +205,7 @@ def test_unknown_keys_name_the_key_and_what_is_allowed(edit, fragments):
         (lambda d: d["problem"].update(horizon=0), ["problem.horizon", ">= 1"]),
         (lambda d: d["problem"].update(horizon=1.5), ["problem.horizon", "integer"]),
         (lambda d: d["problem"].update(type="reach"), ["problem.type", "'safety'", "'cost'"]),
+        (lambda d: d["problem"].update(type=["safety"]), ["problem.type", "'safety'", "list"]),
         (lambda d: d["ambiguity"].update(radii=0.1), ["ambiguity.radii", "list"]),
         (lambda d: d["ambiguity"].update(radii=["a"]), ["ambiguity.radii[0]", "number"]),
         (lambda d: d["ambiguity"].update(type="ball"), ["ambiguity.type", "'mmd-ball'"]),
@@ -649,6 +650,20 @@ def test_json_schema_describes_the_file():
     assert emb["bandwidth"]["enum"] == ["auto", "fixed"]  # the words of the API too
     assert "null" not in json.dumps(schema)  # TOML has no null: optional keys are left out
 
+    def walk(node):
+        if isinstance(node, dict):
+            yield node
+            for v in node.values():
+                yield from walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                yield from walk(v)
+
+    # a list's constraints are list constraints (a misplaced one comes out as minLength)
+    assert not [n for n in walk(schema) if n.get("type") == "array" and "minLength" in n]
+    box = schema["$defs"]["BoxConfig"]["properties"]["lower"]
+    assert box["type"] == "array" and box["minItems"] == 1
+
 
 @pytest.mark.parametrize(
     ("ambiguity", "fragment"),
@@ -665,7 +680,10 @@ def test_json_schema_describes_the_file():
             {"type": "mmd-ball", "norm": {"regularization": -1}},
             "ambiguity.norm.regularization: expected a number > 0, got an integer (-1)",
         ),
-        ({"type": "mmd-ball", "radii": []}, "ambiguity.radii: expected a non-empty list, got []"),
+        (
+            {"type": "mmd-ball", "radii": []},
+            "ambiguity.radii: expected a non-empty list of numbers >= 0 or 'auto', got []",
+        ),
         ({"type": "moment", "c": 0.5}, "ambiguity: moment: c must be >= 1, got 0.5"),
     ],
 )

@@ -15,7 +15,7 @@ import dataclasses
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import (
@@ -39,6 +39,7 @@ from kdrc.config.specs import (
     SpecTable,
     fail,
     got,
+    list_of,
     section,
     spec_model,
     unknown_key,
@@ -86,7 +87,7 @@ def _ctx(info: ValidationInfo) -> Mapping:
 
 PositiveInt = Annotated[int, Strict(), Field(ge=1)]
 NonNegativeInt = Annotated[int, Strict(), Field(ge=0)]
-Vector = Annotated[tuple[Float, ...], Field(min_length=1)]
+Vector = Annotated[tuple[Float, ...], Field(min_length=1), list_of("numbers")]
 
 
 def _column(v: Any) -> Any:
@@ -104,8 +105,8 @@ def _distinct(v: tuple, what: str) -> tuple:
 #: Column names: a list of strings (one string: a list of one), none repeated.
 Names = Annotated[
     tuple[Annotated[str, BeforeValidator(_column)], ...],
+    list_of("column names"),  # (before validators run last-declared first)
     BeforeValidator(lambda v: [v] if isinstance(v, str) else v),
-    Field(min_length=1),
     AfterValidator(lambda v: _distinct(v, "column names")),
     WithJsonSchema({"anyOf": [{"type": "string"}, {"type": "array", "items": {"type": "string"}}]}),
 ]
@@ -164,18 +165,21 @@ Actions = Annotated[
 ]
 #: A square matrix as given: a list of rows, a list (its diagonal) or a number (× I);
 #: made n×n by :meth:`Config._cross_check`.
-Matrix = Union[Float, tuple[tuple[Float, ...], ...], tuple[Float, ...]]  # noqa: UP007
+Matrix = Float | tuple[tuple[Float, ...], ...] | tuple[Float, ...]
 #: Grid points per dimension: a list of counts, or one count for every dimension.
-Counts = Union[PositiveInt, Annotated[tuple[PositiveInt, ...], Field(min_length=1)]]  # noqa: UP007
+Counts = PositiveInt | Annotated[tuple[PositiveInt, ...], Field(min_length=1), list_of("integers")]
 #: Ambiguity radii: a list of ε >= 0, or "auto" (bootstrap calibration).
-Radii = Union[Annotated[tuple[NonNegative, ...], Field(min_length=1)], Literal["auto"]]  # noqa: UP007
+Radii = (
+    Annotated[tuple[NonNegative, ...], Field(min_length=1), list_of("numbers >= 0")]
+    | Literal["auto"]
+)
 #: Support points of mmd-support: a list of points (a number: a 1-D point).
 Support = Annotated[
     tuple[tuple[Float, ...], ...],
+    Field(min_length=1),
     BeforeValidator(
         lambda v: [x if isinstance(x, list) else [x] for x in v] if isinstance(v, list) else v
     ),
-    Field(min_length=1),
 ]
 
 
@@ -222,7 +226,7 @@ class KernelTable(SpecTable):
 
     what: ClassVar[str] = "kernel"
     extra_keys: ClassVar[Mapping[str, Mapping[str, Any]]] = {
-        "gaussian": {"length_scale": Union[Float, Vector]}  # noqa: UP007
+        "gaussian": {"length_scale": Float | Vector}
     }
 
     registry: ClassVar[Mapping[str, type]] = KERNELS
@@ -282,7 +286,7 @@ class EmbeddingConfig(Section):
     """``[embedding]``: parameters of the conditional mean embedding (defaults: the
     library's; ``bandwidth``: ``"fixed"`` when ``[kernel]`` gives a state kernel)."""
 
-    regularization: Union[Literal["auto"], Positive] = "auto"  # noqa: UP007
+    regularization: Literal["auto"] | Positive = "auto"
     convention: Literal["unscaled", "paper"] = _lib_default("convention")
     bandwidth: Literal["auto", "fixed"] = "auto" if _lib_default("bandwidth") == "auto" else "fixed"
     normalize: Bool = _lib_default("normalize")
@@ -364,7 +368,8 @@ class ProblemConfig(Section):
         t = data.get("type")
         if t is None:
             raise fail(f"missing; allowed: {', '.join(cls.KEYS)}", key="type")
-        for k in cls.KEYS.get(t, ((), ()))[0]:
+        required = cls.KEYS[t][0] if isinstance(t, str) and t in cls.KEYS else ()
+        for k in required:  # (a wrong type is reported by the field)
             if k not in data:
                 raise fail(f"missing (required for type = {t!r})", key=k)
         return data
@@ -417,7 +422,7 @@ class AmbiguityConfig(SpecTable):
     default_type: ClassVar[str | None] = "nominal"
     overrides: ClassVar[Mapping[Any, Any]] = {
         "radii": Radii,
-        "support": Union[Support, None],  # noqa: UP007
+        "support": Support | None,
         RKHSNorm: NormConfig,
     }
 

@@ -54,6 +54,7 @@ __all__ = [
     "config_error",
     "fail",
     "got",
+    "list_of",
     "section",
     "spec_model",
     "unknown_key",
@@ -67,6 +68,19 @@ Positive = Annotated[float, Strict(), Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Strict(), Field(ge=0.0, allow_inf_nan=False)]
 Bool = Annotated[bool, Strict()]
 Str = Annotated[str, Strict()]
+
+
+def list_of(what: str) -> BeforeValidator:
+    """A check that the value is a non-empty list; the message says of what (``numbers``)."""
+
+    def check(v: Any) -> Any:
+        if not isinstance(v, list | tuple) or not v:
+            raise PydanticCustomError(
+                "list_of", "expected a non-empty list of {what}", {"what": what}
+            )
+        return v
+
+    return BeforeValidator(check)
 
 
 def _plain(v: Any) -> Any:
@@ -189,7 +203,9 @@ def _toml_type(hint: Any, name: str, overrides: Mapping[Any, Any]) -> Any:
     if origin in (Union, types.UnionType):
         return Union[tuple(_toml_type(a, "", overrides) for a in args)]  # noqa: UP007
     if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
-        return Annotated[tuple[_toml_type(args[0], "", overrides), ...], Field(min_length=1)]
+        item = _toml_type(args[0], "", overrides)
+        what = {Float: "numbers", Int: "integers", Bool: "booleans", Str: "strings"}
+        return Annotated[tuple[item, ...], Field(min_length=1), list_of(what.get(item, "values"))]
     if origin is tuple and args:
         return tuple[tuple(_toml_type(a, "", overrides) for a in args)]
     return TomlValue
@@ -399,6 +415,8 @@ def _expected(e: Mapping) -> str:
         return f"{what} {op} {_num(bound)}"
     if t == "too_short":
         return "a non-empty list"
+    if t == "list_of":
+        return f"a non-empty list of {ctx['what']}"
     return _EXPECTED.get(t, e.get("msg", t).lower())
 
 
