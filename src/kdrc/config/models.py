@@ -72,7 +72,6 @@ __all__ = [
 APPROXIMATIONS: dict[str, type] = {"nystrom": Nystrom, "random-fourier": RandomFourier}
 #: State kernels random Fourier features can approximate (shift-invariant ones).
 SHIFT_INVARIANT = ("gaussian", "laplacian", "matern32", "matern52")
-SECTIONS = ("data", "kernel", "embedding", "problem", "ambiguity", "output")
 
 
 def _lib_default(name: str) -> Any:

@@ -15,6 +15,13 @@ every default filled in (e.g. the λ that ``"auto"`` chose), which
 Every error is a :class:`~kdrc.core.errors.ConfigError` whose message names the
 file and the key, and says what is allowed.
 
+This module holds the format and the public names; the code is in
+:mod:`~kdrc.config.specs` (value types, registry tables, error messages),
+:mod:`~kdrc.config.models` (the tables), :mod:`~kdrc.config.problem_file`
+(:class:`Config`), :mod:`~kdrc.config.toml` (reading, writing, the JSON
+Schema), :mod:`~kdrc.config.resolve` (results back to files) and
+:mod:`~kdrc.config.points` (points files).
+
 Sections and keys (paths are relative to the TOML file)::
 
     [data]                             # required
