@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 import tomli_w
 
-import kdrc.ambiguity.sets as ambiguity_module
 from cli_issue_problem_file import EXAMPLE
 from kdrc import (
     TCL,
@@ -26,6 +27,8 @@ from kdrc import (
     sample_transitions,
     write_transitions_csv,
 )
+from kdrc.ambiguity import AMBIGUITY_SETS
+from kdrc.config import json_schema
 from kdrc.config.schema import (
     Config,
     config_to_toml,
@@ -35,6 +38,8 @@ from kdrc.config.schema import (
 )
 from kdrc.core.errors import ConfigError, DataError
 from kdrc.pipeline import solve_config
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # The problem file of the issue, verbatim.
 
@@ -76,7 +81,7 @@ def test_example_reads_as_written(data_dir):
     assert k.state == Gaussian(100.0) and k.action == Delta() and k.combine == "product"
     cme = cfg.build_embedding()
     assert cme.regularization == "auto" and cme.convention == "unscaled"
-    assert cme.bandwidth is None  # an explicit state kernel keeps its γ
+    assert cme.bandwidth == "fixed"  # an explicit state kernel keeps its γ (the TOML word)
     prob = cfg.build_problem()
     assert isinstance(prob, SafetyProblem) and prob.horizon == 18
     assert prob.safe_set.lower == (19.0,) and prob.safe_set.upper == (22.0,)
@@ -200,6 +205,7 @@ def test_unknown_keys_name_the_key_and_what_is_allowed(edit, fragments):
         (lambda d: d["problem"].update(horizon=0), ["problem.horizon", ">= 1"]),
         (lambda d: d["problem"].update(horizon=1.5), ["problem.horizon", "integer"]),
         (lambda d: d["problem"].update(type="reach"), ["problem.type", "'safety'", "'cost'"]),
+        (lambda d: d["problem"].update(type=["safety"]), ["problem.type", "'safety'", "list"]),
         (lambda d: d["ambiguity"].update(radii=0.1), ["ambiguity.radii", "list"]),
         (lambda d: d["ambiguity"].update(radii=["a"]), ["ambiguity.radii[0]", "number"]),
         (lambda d: d["ambiguity"].update(type="ball"), ["ambiguity.type", "'mmd-ball'"]),
@@ -372,7 +378,7 @@ def test_ambiguity_table_is_extensible(monkeypatch):
         def radii(self):
             return (0.0,)
 
-    monkeypatch.setitem(ambiguity_module.AMBIGUITY_SETS, "moment", Moment)
+    monkeypatch.setitem(AMBIGUITY_SETS, "moment", Moment)
     doc = _doc()
     doc["ambiguity"] = {"type": "moment", "b": 0.2, "c": 2.0}
     amb = _parse(doc).build_ambiguity()
@@ -552,3 +558,145 @@ def test_tensor_grid_in_two_dimensions(tmp_path):
     assert _parse(doc, tmp_path).grid().shape == (16, 2)
     doc.pop("output")  # default: the safe set widened, ⌊1000^(1/2)⌋ points per dimension
     assert _parse(doc, tmp_path).grid().shape == (31 * 31, 2)
+
+
+# ------------------------------------------------- registry-driven ambiguity sets
+
+
+@dataclasses.dataclass(frozen=True)
+class TVBall:
+    """A set registered by a test: its keys come from these fields, with no edit to config."""
+
+    radii: tuple[float, ...] = (0.0, 0.1)
+    scale: float = 1.0
+    name: str = dataclasses.field(default="tv-ball", init=False)
+
+    def bind(self, cme, actions=None):
+        return MMDBall(radii=tuple(self.scale * r for r in self.radii)).bind(cme, actions)
+
+
+def test_a_registered_set_is_read_written_and_resolved(monkeypatch, data_dir):
+    monkeypatch.setitem(AMBIGUITY_SETS, "tv-ball", TVBall)
+    doc = _doc()
+    doc["ambiguity"] = {"type": "tv-ball", "radii": [0.0, 0.02]}
+    doc["problem"]["horizon"] = 3
+    cfg = parse_config(doc, base_dir=data_dir, source="problem.toml")
+    assert cfg.build_ambiguity() == TVBall(radii=(0.0, 0.02))
+    text = config_to_toml(cfg, relative_to=data_dir)
+    assert 'type = "tv-ball"' in text
+    back = parse_config(tomli_w_round(cfg, data_dir), base_dir=data_dir, source="problem.toml")
+    assert back == cfg
+    # a solved result writes its set back, every field explicit
+    res = solve_config(cfg)
+    resolved = resolve_config(cfg, res)
+    assert dict(resolved.ambiguity.params) == {"radii": (0.0, 0.02), "scale": 1.0}
+    again = parse_config(tomli_w_round(resolved, data_dir), base_dir=data_dir)
+    assert again.build_ambiguity() == TVBall(radii=(0.0, 0.02), scale=1.0)
+    # its fields' types are checked like the built-in sets'
+    doc["ambiguity"] = {"type": "tv-ball", "scale": "big"}
+    assert "ambiguity.scale: expected a number, got a string ('big')" in _error(doc)
+    doc["ambiguity"] = {"type": "tv-ball", "radii": [-1.0]}
+    assert "ambiguity.radii[0]: expected a number >= 0" in _error(doc)
+    doc["ambiguity"] = {"type": "tv-ball", "norm": {}}
+    assert "allowed in [ambiguity]: radii, scale, type" in _error(doc)
+    # and it is in the JSON Schema
+    names = [o["properties"]["type"]["const"] for o in _ambiguity_schema(json_schema())]
+    assert "tv-ball" in names
+
+
+def test_nominal_accepts_its_fixed_radius():
+    doc = _doc()
+    doc["ambiguity"] = {"type": "nominal", "radii": [0.0]}
+    cfg = _parse(doc)
+    assert isinstance(cfg.build_ambiguity(), Nominal) and cfg.ambiguity.params == ()
+    del doc["ambiguity"]["radii"]
+    assert _parse(doc) == cfg
+    doc["ambiguity"]["radii"] = [0.0, 0.05]
+    msg = _error(doc)
+    for f in ("unknown key 'ambiguity.radii'", "'nominal'", "fixed radii [0.0]", "[0.0, 0.05]"):
+        assert f in msg, (f, msg)
+
+
+# ------------------------------------------------------------------- JSON Schema
+
+
+def _ambiguity_schema(schema: dict) -> list[dict]:
+    return schema["$defs"]["AmbiguityConfig"]["anyOf"]
+
+
+def test_committed_json_schema_is_the_generated_one():
+    """docs/problem.schema.json is json_schema(); regenerate it with
+    ``python -c "import json, kdrc.config as c; print(json.dumps(c.json_schema(), indent=2))"
+    > docs/problem.schema.json`` after changing the schema."""
+    committed = json.loads((ROOT / "docs" / "problem.schema.json").read_text(encoding="utf-8"))
+    assert committed == json_schema()
+
+
+def test_json_schema_describes_the_file():
+    schema = json_schema()
+    assert schema["required"] == ["data", "problem"]
+    assert set(schema["properties"]) == {
+        "data",
+        "kernel",
+        "embedding",
+        "problem",
+        "ambiguity",
+        "output",
+    }
+    assert schema["additionalProperties"] is False
+    names = {o["properties"]["type"]["const"] for o in _ambiguity_schema(schema)}
+    assert names == set(AMBIGUITY_SETS)
+    emb = schema["$defs"]["EmbeddingConfig"]["properties"]
+    assert emb["bandwidth"]["enum"] == ["auto", "fixed"]  # the words of the API too
+    assert "null" not in json.dumps(schema)  # TOML has no null: optional keys are left out
+
+    def walk(node):
+        if isinstance(node, dict):
+            yield node
+            for v in node.values():
+                yield from walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                yield from walk(v)
+
+    # a list's constraints are list constraints (a misplaced one comes out as minLength)
+    assert not [n for n in walk(schema) if n.get("type") == "array" and "minLength" in n]
+    box = schema["$defs"]["BoxConfig"]["properties"]["lower"]
+    assert box["type"] == "array" and box["minItems"] == 1
+
+
+@pytest.mark.parametrize(
+    ("ambiguity", "fragment"),
+    [
+        (
+            {"type": "mmd-support", "support": [[19.0], ["a"]]},
+            "ambiguity.support[1][0]: expected a number, got a string ('a')",
+        ),
+        (
+            {"type": "mmd-support", "report_bounds": 1},
+            "ambiguity.report_bounds: expected true or false, got an integer (1)",
+        ),
+        (
+            {"type": "mmd-ball", "norm": {"regularization": -1}},
+            "ambiguity.norm.regularization: expected a number > 0, got an integer (-1)",
+        ),
+        (
+            {"type": "mmd-ball", "radii": []},
+            "ambiguity.radii: expected a non-empty list of numbers >= 0 or 'auto', got []",
+        ),
+        ({"type": "moment", "c": 0.5}, "ambiguity: moment: c must be >= 1, got 0.5"),
+    ],
+)
+def test_set_parameters_are_typed_from_the_registered_class(ambiguity, fragment):
+    """Types come from the dataclass annotations; the class's own checks still run."""
+    doc = _doc()
+    doc["ambiguity"] = ambiguity
+    assert fragment in _error(doc)
+
+
+def test_mmd_support_grid_as_a_flat_list_for_1d_states():
+    doc = _doc()
+    doc["ambiguity"] = {"type": "mmd-support", "support": [19.0, 20.0]}
+    assert _parse(doc).build_ambiguity().support == ((19.0,), (20.0,))
+    doc["kernel"]["state"] = {"type": "gaussian", "gamma": 1.0, "length_scale": 1.0}
+    assert "kernel.state: give gamma or length_scale, not both" in _error(doc)
