@@ -25,7 +25,7 @@ from kdrc.config.models import (
 )
 from kdrc.config.problem_file import Config
 from kdrc.core.errors import ResultError
-from kdrc.core.problems import Box, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
+from kdrc.core.problems import Box, QuadraticCost
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.embedding.rkhs import RKHSNorm
 from kdrc.kernels.base import kernel_to_dict
@@ -120,33 +120,30 @@ def _box(s, name: str) -> BoxConfig:
 
 
 def _problem_config(problem) -> ProblemConfig:
-    common = {"horizon": int(problem.horizon), "actions": _plain(tuple(problem.actions))}
-    if isinstance(problem, ReachAvoidProblem):
-        return ProblemConfig(
-            type="reach-avoid",
-            **common,
-            safe_set=_box(problem.safe_set, "safe set"),
-            target=_box(problem.target, "target"),
-        )
-    if isinstance(problem, SafetyProblem):
-        return ProblemConfig(type="safety", **common, safe_set=_box(problem.safe_set, "safe set"))
-    if isinstance(problem, CostProblem):
+    """The ``[problem]`` table of a problem: its kind, horizon, actions, state sets (by the
+    names the problem gives them) and, for a cost problem, its quadratic costs."""
+    kind = getattr(problem, "kind", None)
+    if kind not in ("safety", "reach-avoid", "cost"):
+        raise ResultError(f"unknown problem type {type(problem).__name__}")
+    table: dict = {"type": kind, "horizon": int(problem.horizon)}
+    table["actions"] = _plain(tuple(problem.actions))
+    for name, s in problem.state_sets.items():
+        table[name] = _box(s, name.replace("_", " "))
+    if kind == "cost":
         sc, tc = problem.stage_cost, problem.terminal_cost
         if not isinstance(sc, QuadraticCost) or not (tc is None or isinstance(tc, QuadraticCost)):
             raise ResultError(
                 "a cost problem with custom Python costs cannot be written to a problem file "
                 "(only QuadraticCost stage and terminal costs)"
             )
-        return ProblemConfig(
-            type="cost",
-            **common,
+        table.update(
             x_ref=_plain(tuple(sc.x_ref)),
             Q=_plain(sc.Q),
             R=_plain(sc.R),
             terminal_Q=None if tc is None else _plain(tc.Q),
             terminal_x_ref=None if tc is None or tc.x_ref == sc.x_ref else _plain(tuple(tc.x_ref)),
         )
-    raise ResultError(f"unknown problem type {type(problem).__name__}")
+    return ProblemConfig(**table)
 
 
 def _grid_config(points: np.ndarray) -> OutputConfig:
