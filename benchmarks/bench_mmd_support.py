@@ -40,8 +40,8 @@ from threadpoolctl import threadpool_limits
 import kdrc.ambiguity.sets as amb_module
 from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
 from kdrc.ambiguity.sets import MMDSupport
-from kdrc.cli.app import TCL_SAFE
 from kdrc.control.dp import solve
+from kdrc.experiments.tcl import TCL_SAFE
 
 
 def _children_cpu() -> float:

@@ -4,7 +4,7 @@ Workload: the ``moment`` method of ``kdrc reproduce tcl`` — TCL, m = 7000
 transitions (seed 0), 18 transitions, ``Moment(b=0.1, c=1.5, source="system",
 system="tcl")`` with the library-default embedding, values at the m next
 states and 35 grid points: 2 × (m + 35) worst cases per stage, about 253 000
-in all.  Its problem document (``kdrc.cli.app._tcl_methods``) is parsed and solved
+in all.  Its problem document (``kdrc.experiments.tcl.tcl_methods``) is parsed and solved
 through the library's normal path (``Config.build_*`` and ``kdrc.control.dp.solve``,
 as ``kdrc.config.schema.solve_config`` does; the embedding fit is timed apart).
 Every call of the worst case is observed (inputs, output, seconds).

@@ -13,8 +13,9 @@ import pytest
 from typer.testing import CliRunner
 
 from issue_example import EXAMPLE
-from kdrc import load_result, read_transitions
+from kdrc import InputError, load_result, read_transitions
 from kdrc.cli.app import app
+from kdrc.reference.systems import SYSTEMS
 
 # The problem file of the issue, verbatim.
 
@@ -288,6 +289,41 @@ def test_validate(solved):
     load_result(out)  # the result is still complete
 
 
+def test_validate_writes_what_the_library_computes(solved):
+    # kdrc.validation is what the command runs: the same settings give the same table
+    from kdrc.reference.systems import TCL
+    from kdrc.validation import plan_validation, validate_result
+
+    out, _ = solved
+    res = run("validate", out, "--rollouts", 30, "--seed", 5, "--cells", 300, "-q")
+    assert res.exit_code == 0, res.output
+    result = load_result(out)
+    plan = plan_validation(result, TCL(), rollouts=30, cells=300)
+    assert (plan.rollouts, plan.rollouts_automatic, plan.exact) == (30, False, "grid_dp, 300 cells")
+    steps = []
+    report = plan.run(seed=5, progress=lambda done, total: steps.append((done, total)))
+    assert steps == [(k, 7) for k in range(1, 8)]  # 3 radii × (rollouts, exact) + optimum
+    header, rows = report.table()
+    lines = (out / "validation.csv").read_text().splitlines()
+    assert lines[0] == ",".join(header) and len(lines) == 1 + len(rows) == 1 + 3 * 35
+    got = np.array([[float(c) for c in line.split(",")] for line in lines[1:]])
+    assert np.array_equal(got, np.array(rows, dtype=float))
+    meta = json.loads((out / "validation.json").read_text())
+    assert {k: meta[k] for k in ("rollouts", "seed", "exact", "cells", "points")} == {
+        "rollouts": 30,
+        "seed": 5,
+        "exact": "grid_dp, 300 cells",
+        "cells": 300,
+        "points": 35,
+    }
+    assert [s["radius"] for s in report.summary()] == [0.0, 0.01, 0.05]
+    assert all(s["gap"] >= -1e-9 for s in report.summary())  # no policy beats the optimum
+    again = validate_result(result, TCL(), rollouts=30, seed=5, cells=300)
+    assert np.array_equal(again.policy_values, report.policy_values)
+    with pytest.raises(InputError, match="4 and 2"):
+        plan_validation(result, SYSTEMS["cwh"]())
+
+
 def test_validate_other_noise_and_errors(solved, tmp_path):
     out, _ = solved
     res = run("validate", out, "--rollouts", 5, "--cells", 200, "--noise-sd", 0.2, "-q")
@@ -361,6 +397,30 @@ def test_reproduce_reduced(tmp_path):
     assert res.exit_code == 0, res.output
     assert (out / "mine.txt").read_text() == "keep"
     assert load_result(out / "paper").cme.transitions_.m == 60
+
+
+def test_reproduce_tcl_returns_what_it_writes(tmp_path):
+    from kdrc.experiments.tcl import TCL_RADII, reproduce_tcl
+
+    steps: dict[str, list] = {}
+    run_ = reproduce_tcl(
+        tmp_path / "r",
+        samples=60,
+        cells=200,
+        progress=lambda desc, done, total: steps.setdefault(desc, []).append((done, total)),
+    )
+    assert run_.path == tmp_path / "r" and set(run_.methods) == {"paper", "defaults", "moment"}
+    assert run_.grid.shape == (35, 1) and run_.truth.shape == (35,)
+    summary = (tmp_path / "r" / "summary.csv").read_text().splitlines()
+    assert len(summary) == 1 + len(run_.summary) == 1 + 2 * len(TCL_RADII) + 1
+    assert [row.split(",")[0] for row in summary[1:]] == [s["method"] for s in run_.summary]
+    assert steps["sampling 60 transitions"] == [(0, None), (1, 1)]
+    assert steps["paper: fitting the embedding"][-1] == (1, 1)
+    assert steps["moment: solving"][-1] == (18, 18)
+    assert "moment: fitting the embedding" not in steps  # it shares the defaults' embedding
+    meta = json.loads((tmp_path / "r" / "metadata.json").read_text())
+    assert meta["timing"]["moment"].get("fit_seconds") is None
+    assert meta["timing"]["paper"]["fit_seconds"] >= 0
 
 
 # ----------------------------------------------------------------- subprocess

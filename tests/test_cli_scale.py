@@ -14,8 +14,9 @@ import pytest
 from typer.testing import CliRunner
 
 from kdrc import Nystrom, load_result, read_transitions
-from kdrc.cli.app import app, auto_rollouts
+from kdrc.cli.app import app
 from kdrc.reference.systems import SYSTEMS
+from kdrc.validation import auto_rollouts
 
 runner = CliRunner()
 

@@ -18,9 +18,7 @@ it may not write to, ...) is one line on stderr and a non-zero exit status
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
-import os
 import re
 import shlex
 import sys
@@ -47,6 +45,7 @@ from kdrc._version import __version__
 from kdrc.core.errors import InputError, KdrcError
 from kdrc.core.provenance import run_metadata
 from kdrc.reference.systems import SYSTEMS
+from kdrc.validation import exact_solver as _exact_solver
 
 app = typer.Typer(
     name="kdrc",
@@ -140,6 +139,18 @@ class _Reporter:
         task = self.progress.add_task(description, total=None)
         yield
         self.progress.update(task, total=1, completed=1)
+
+    def tasks(self) -> Callable[[str, int, int | None], None]:
+        """A ``progress(description, done, total)`` callback: one bar per description
+        (``total`` None: a spinner until it is known)."""
+        ids: dict[str, Any] = {}
+
+        def cb(description: str, done: int, total: int | None) -> None:
+            if description not in ids:
+                ids[description] = self.progress.add_task(description, total=total)
+            self.progress.update(ids[description], total=total, completed=done)
+
+        return cb
 
     def solver(self, prefix: str) -> tuple[Callable[[str, int, int], None], dict[str, float]]:
         """A ``progress(phase, done, total)`` callback for :func:`kdrc.config.schema.solve_config`,
@@ -447,114 +458,23 @@ def solve(
 
 # -------------------------------------------------------------------- validate
 
-#: Query-Gram bytes of one block of states whose policy is evaluated at once.
-POLICY_BLOCK_BYTES = 32 * 2**20
-#: Target seconds of the Monte Carlo policy evaluations when --rollouts is not given.
-MC_BUDGET_SECONDS = 30.0
-#: Measured cost of one policy evaluation per state and data point (2-core machine, one
-#: BLAS thread, MMD ball): about 32 ns × m per state.
-POLICY_SECONDS_PER_STATE_WIDTH = 3.2e-8
 
+def _validation_table(report, title: str) -> Any:
+    from rich.table import Table
 
-def auto_rollouts(points: int, horizon: int, width: int, radii: int) -> int:
-    """Default number of rollouts per point: what fits :data:`MC_BUDGET_SECONDS` of policy
-    evaluations if every trajectory stayed alive, between 50 and 1000.
-
-    A policy evaluation costs about ``POLICY_SECONDS_PER_STATE_WIDTH × width`` per state
-    (``width`` = m on the exact path, the number of features on the low-rank path), and
-    every rollout of every point evaluates it once per stage and radius.
-    """
-    per_rollout = points * horizon * width * radii * POLICY_SECONDS_PER_STATE_WIDTH
-    return int(np.clip(MC_BUDGET_SECONDS / max(per_rollout, 1e-12), 50, 1000))
-
-
-def _block_rows(result) -> int:
-    return max(64, POLICY_BLOCK_BYTES // max(1, result.cme.query_bytes(1)))
-
-
-def _blocked_policy(result, radius_index: int, rows: int) -> Callable[[int, np.ndarray], Any]:
-    """The policy of one radius as ``(stage, states) -> actions``, evaluated ``rows`` states
-    at a time (bounded memory whatever the number of live states)."""
-    from kdrc.distributed import evaluate
-
-    def policy(stage: int, states: np.ndarray) -> np.ndarray:
-        ev = evaluate(result, states, stage=stage, block_size=rows, scheduler="serial")
-        return ev.policy(radius_index)
-
-    return policy
-
-
-class _PolicyTable:
-    """The policies of every radius at repeated (stage, states) calls, computed once.
-
-    The exact ground truth evaluates a policy at the same cell centres for every stage
-    and radius; one blockwise evaluation gives all radii at once, so each (stage, set of
-    states) costs one pass instead of one per radius.
-    """
-
-    def __init__(self, result, rows: int):
-        self.result = result
-        self.rows = rows
-        self._cache: dict[tuple, np.ndarray] = {}
-
-    def indices(self, stage: int, states: np.ndarray) -> np.ndarray:
-        from kdrc.distributed import evaluate
-
-        X = np.ascontiguousarray(states, dtype=float)
-        key = (int(stage), X.shape, hashlib.sha1(X.tobytes()).hexdigest())
-        if key not in self._cache:
-            ev = evaluate(self.result, X, stage=stage, block_size=self.rows, scheduler="serial")
-            self._cache[key] = ev.policy_index
-        return self._cache[key]
-
-    def policy(self, radius_index: int) -> Callable[[int, np.ndarray], np.ndarray]:
-        acts = self.result.problem.action_array
-        return lambda stage, states: acts[self.indices(stage, states)[:, radius_index]]
-
-
-def _exact_box(problem, points: np.ndarray, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The box of the exact grid DP: the safe set, or (cost) the points' and data's range
-    widened by half its width on each side."""
-    from kdrc.core.problems import Box, CostProblem
-
-    if isinstance(problem, CostProblem):
-        lo = np.minimum(points.min(axis=0), states.min(axis=0))
-        hi = np.maximum(points.max(axis=0), states.max(axis=0))
-        w = np.where(hi > lo, hi - lo, 1.0)
-        return lo - 0.5 * w, hi + 0.5 * w
-    s = problem.safe_set
-    if not isinstance(s, Box):
-        raise InputError("the exact ground truth needs a box safe set")
-    return np.asarray(s.lower, dtype=float), np.asarray(s.upper, dtype=float)
-
-
-#: Default cells of the exact grid DP per state dimension.
-DEFAULT_CELLS = {1: 2000, 2: 150}
-
-
-def _exact_solver(
-    system: Any, problem: Any, points: np.ndarray, states: np.ndarray, cells: int | None
-) -> tuple[Callable[..., Any] | None, str, int | None]:
-    """``(solve(policy=None), description, cells)`` of the exact ground truth, or
-    ``(None, reason, None)`` where there is none (3-D and more)."""
-    from kdrc.reference.groundtruth import grid_dp, grid_dp_nd
-
-    d = int(system.state_dim)
-    if d not in DEFAULT_CELLS:
-        return None, f"none for {d}-D states (Monte Carlo only)", None
-    c = int(cells) if cells is not None else DEFAULT_CELLS[d]
-    lo, hi = _exact_box(problem, points, states)
-    if d == 1:
-        return (
-            lambda policy=None: grid_dp(system, problem, lo[0], hi[0], cells=c, policy=policy),
-            f"grid_dp, {c} cells",
-            c,
+    t = Table(title=title)
+    for col in ("ε", "|v − MC|", "CI covers v", "|exact − MC|", "gap to optimum"):
+        t.add_column(col, justify="right")
+    for s in report.summary():
+        exact = s["exact_mc_error"] is not None
+        t.add_row(
+            f"{s['radius']:g}",
+            f"{s['mc_error']:.4f}",
+            f"{s['coverage']:.0%}",
+            f"{s['exact_mc_error']:.4f}" if exact else "",
+            f"{s['gap']:.4f}" if exact else "",
         )
-    return (
-        lambda policy=None: grid_dp_nd(system, problem, lo, hi, c, policy=policy),
-        f"grid_dp_nd, {c}×{c} cells",
-        c,
-    )
+    return t
 
 
 @app.command()
@@ -596,10 +516,10 @@ def validate(
     """
     from kdrc.control.result import load_result
     from kdrc.control.store import _dumps, read_manifest
-    from kdrc.core.problems import CostProblem
-    from kdrc.io.plots import plot_validation, plot_validation_scatter, save_figure
+    from kdrc.core.provenance import run_metadata
+    from kdrc.io.plots import save_figure
     from kdrc.io.tables import atomic_write_text, write_table_csv
-    from kdrc.reference.groundtruth import monte_carlo
+    from kdrc.validation import plan_validation
 
     t0 = time.perf_counter()
     with _errors():
@@ -607,141 +527,44 @@ def validate(
             _make_system(system, noise_sd, noise_uniform)  # an impossible option: say so first
         read_manifest(directory)
         result = load_result(directory)  # no progress yet: an error below is one line
-        tr = result.cme.transitions_
-        name = _system_of_result(system, tr)
+        name = _system_of_result(system, result.cme.transitions_)
         sys_, _, noise = _make_system(name, noise_sd, noise_uniform)
-        if tr.state_dim != sys_.state_dim or tr.action_dim != sys_.action_dim:
-            raise InputError(
-                f"{directory}: the result has {tr.state_dim}-D states and {tr.action_dim}-D "
-                f"actions; system {name} has {sys_.state_dim} and {sys_.action_dim}"
-            )
-        P = result.points
-        if P.size == 0:
-            raise InputError(f"{directory}: the result has no output points to validate")
-        prob = result.problem
-        R, G, N = len(result.radii), P.shape[0], result.horizon
-        width = result.cme.query_bytes(1) // 8
-        auto = rollouts is None
-        n_roll = auto_rollouts(G, N, width, R) if auto else int(rollouts)
-        rows = _block_rows(result)
-        solver, exact_desc, n_cells = _exact_solver(sys_, prob, P, tr.states, cells)
+        plan = plan_validation(
+            result,
+            sys_,
+            rollouts=rollouts,
+            cells=cells,
+            source=str(directory),
+            system_name=f"system {name}",
+        )
         with _Reporter(quiet) as rep:
             rep.info(
-                f"{name}: {G} points, {_radii_words(R)}, {n_roll} rollouts per point"
-                f"{' (automatic)' if auto else ''}; exact ground truth: {exact_desc}"
+                f"{name}: {result.points.shape[0]} points, {_radii_words(len(result.radii))}, "
+                f"{plan.rollouts} rollouts per point"
+                f"{' (automatic)' if plan.rollouts_automatic else ''}; "
+                f"exact ground truth: {plan.exact}"
             )
-            table = _PolicyTable(result, rows)
-            steps = R * (2 if solver else 1) + (1 if solver else 0)
-            task = rep.progress.add_task("Monte Carlo and policy evaluation", total=steps)
-            mc, evals = [], []
-            mc_s = exact_s = 0.0
-            for i in range(R):
-                t = time.perf_counter()
-                pol = _blocked_policy(result, i, rows)
-                mc.append(monte_carlo(sys_, prob, pol, P, rollouts=n_roll, seed=seed))
-                mc_s += time.perf_counter() - t
-                rep.progress.advance(task)
-                if solver is not None:
-                    t = time.perf_counter()
-                    evals.append(solver(table.policy(i)).value(P, 0))
-                    exact_s += time.perf_counter() - t
-                    rep.progress.advance(task)
-            opt_grid = dense = opt_dense = None
-            if solver is not None:
-                t = time.perf_counter()
-                opt = solver()
-                opt_grid = opt.value(P, 0)
-                if P.shape[1] == 1:
-                    dense = np.linspace(P[:, 0].min(), P[:, 0].max(), 501)[:, None]
-                    opt_dense = opt.value(dense, 0)
-                exact_s += time.perf_counter() - t
-                rep.progress.advance(task)
-
-            names = list(tr.state_names)
-            header = [
-                "radius",
-                *names,
-                "computed",
-                "mc_estimate",
-                "mc_lower",
-                "mc_upper",
-                "policy_value",
-                "optimal_value",
-            ]
-            out_rows = []
-            for i, r in enumerate(result.radii):
-                for g in range(G):
-                    out_rows.append(
-                        [
-                            r,
-                            *P[g].tolist(),
-                            result.values[i, 0, g],
-                            mc[i].estimate[g],
-                            mc[i].lower[g],
-                            mc[i].upper[g],
-                            evals[i][g] if evals else None,
-                            opt_grid[g] if opt_grid is not None else None,
-                        ]
-                    )
-            write_table_csv(directory / "validation.csv", header, out_rows)
-            atomic_write_text(
-                directory / "validation.json",
-                _dumps(
-                    {
-                        "system": name,
-                        "noise": noise,
-                        "rollouts": n_roll,
-                        "rollouts_automatic": auto,
-                        "seed": seed,
-                        "exact": exact_desc,
-                        "cells": n_cells,
-                        "points": G,
-                        "policy_block_rows": rows,
-                        "monte_carlo_seconds": round(mc_s, 3),
-                        "exact_seconds": round(exact_s, 3),
-                        "run_seconds": round(time.perf_counter() - t0, 3),
-                        **run_metadata(**_invocation(ctx)),
-                    }
-                ),
+            task = rep.progress.add_task("Monte Carlo and policy evaluation", total=plan.steps)
+            report = plan.run(
+                seed=seed, progress=lambda done, _: rep.progress.update(task, completed=done)
             )
-            if P.shape[1] == 1:
-                fig = plot_validation(
-                    P[:, 0],
-                    result.radii,
-                    result.values[:, 0],
-                    mc,
-                    np.asarray(evals) if evals else None,
-                    (dense[:, 0], opt_dense) if dense is not None else None,
-                    prob,
-                    xlabel=names[0],
-                )
-            else:
-                fig = plot_validation_scatter(
-                    result.radii,
-                    result.values[:, 0],
-                    mc,
-                    np.asarray(evals) if evals else None,
-                    prob,
-                )
-            save_figure(fig, directory / "validation.png")
+            write_table_csv(directory / "validation.csv", *report.table())
+            meta = {
+                "system": name,
+                "noise": noise,
+                **report.settings(),
+                "run_seconds": round(time.perf_counter() - t0, 3),
+                **run_metadata(**_invocation(ctx)),
+            }
+            atomic_write_text(directory / "validation.json", _dumps(meta))
+            save_figure(report.figure(), directory / "validation.png")
         if not quiet:
-            t = Table(title=f"validation on {name}, {n_roll} rollouts per point")
-            sign = -1.0 if isinstance(prob, CostProblem) else 1.0  # the gap is >= 0
-            for col in ("ε", "|v − MC|", "CI covers v", "|exact − MC|", "gap to optimum"):
-                t.add_column(col, justify="right")
-            for i, r in enumerate(result.radii):
-                c = result.values[i, 0]
-                t.add_row(
-                    f"{r:g}",
-                    f"{np.mean(np.abs(c - mc[i].estimate)):.4f}",
-                    f"{np.mean(mc[i].covers(c)):.0%}",
-                    f"{np.mean(np.abs(evals[i] - mc[i].estimate)):.4f}" if evals else "",
-                    f"{sign * np.mean(opt_grid - evals[i]):.4f}" if evals else "",
-                )
-            Console().print(t)
+            title = f"validation on {name}, {report.rollouts} rollouts per point"
+            Console().print(_validation_table(report, title))
             Console(stderr=True).print(
-                f"noise {noise}; Monte Carlo {mc_s:.1f} s, exact {exact_s:.1f} s; wrote "
-                f"validation.csv, validation.json and validation.png in {directory}",
+                f"noise {noise}; Monte Carlo {report.monte_carlo_seconds:.1f} s, exact "
+                f"{report.exact_seconds:.1f} s; wrote validation.csv, validation.json and "
+                f"validation.png in {directory}",
                 highlight=False,
                 soft_wrap=True,
             )
@@ -1233,245 +1056,24 @@ def sweep(
 
 # ------------------------------------------------------------------- reproduce
 
-#: The paper's TCL experiment.
-TCL_GRID = (18.0, 23.0, 35)
-TCL_SAFE = (19.0, 22.0)
-TCL_RADII = (0.0, 0.01, 0.05)
-TCL_HORIZON = 18
-TCL_MOMENT = (0.1, 1.5)  # (b, c) of the paper's moment-set comparison
-#: Methods drawn as one reference curve in every panel of reproduce.png (name -> colour).
-TCL_REFERENCE = {"moment": "tab:red"}
 
+def _reproduce_table(run, title: str) -> Any:
+    from rich.table import Table
 
-def _tcl_transitions(system, samples: int, seed: int):
-    """The transitions of ``kdrc reproduce tcl``: states uniform on the safe set."""
-    from kdrc.reference.systems import sample_transitions
-
-    return sample_transitions(
-        system,
-        samples,
-        lower=[TCL_SAFE[0]],
-        upper=[TCL_SAFE[1]],
-        seed=seed,
-        state_names=("temp",),
-        action_names=("on",),
-    )
-
-
-def _tcl_methods(data_file: str) -> dict[str, tuple[str, dict]]:
-    """Problem files (as dicts) of the methods compared: name -> (title, document)."""
-    base = {
-        "data": {
-            "path": data_file,
-            "state": ["temp"],
-            "action": ["on"],
-            "next_state": ["temp_next"],
-        },
-        "problem": {
-            "type": "safety",
-            "horizon": TCL_HORIZON,
-            "safe_set": {"lower": [TCL_SAFE[0]], "upper": [TCL_SAFE[1]]},
-            "actions": [[0.0], [1.0]],
-        },
-        "ambiguity": {"type": "mmd-ball", "radii": list(TCL_RADII)},
-        "output": {
-            "grid": {"lower": [TCL_GRID[0]], "upper": [TCL_GRID[1]], "points": [TCL_GRID[2]]}
-        },
-    }
-    paper = {
-        **base,
-        "kernel": {
-            "state": {"type": "gaussian", "gamma": 100.0},
-            "action": {"type": "cubic-spline"},
-            "combine": "sum",
-        },
-        "embedding": {
-            "regularization": 200.0,
-            "convention": "unscaled",
-            "bandwidth": "fixed",
-            "normalize": False,
-        },
-    }
-    # Yang's (2018) moment set around the known system's mean and noise covariance, the
-    # paper's red curve; the library-default embedding only breaks tied decisions.
-    moment = {
-        **base,
-        "ambiguity": {
-            "type": "moment",
-            "b": TCL_MOMENT[0],
-            "c": TCL_MOMENT[1],
-            "source": "system",
-            "system": "tcl",
-        },
-    }
-    return {
-        "paper": ("paper's settings (sum kernel, λ = 200)", paper),
-        "defaults": ("library defaults", dict(base)),
-        "moment": (f"moment (Yang 2018), b = {TCL_MOMENT[0]:g}, c = {TCL_MOMENT[1]:g}", moment),
-    }
-
-
-def reproduce_tcl(
-    out: str | os.PathLike,
-    *,
-    samples: int = 7000,
-    seed: int = 0,
-    cells: int = 4000,
-    force: bool = False,
-    reporter: _Reporter | None = None,
-    extra_metadata: dict | None = None,
-) -> dict:
-    """Run the paper's TCL experiment and write it to ``out``.
-
-    Three methods: the MMD ball (radii 0, 0.01, 0.05) with the paper's
-    settings (``paper``) and with the library's defaults (``defaults``), and
-    the moment set of Yang (2018) with b = 0.1, c = 1.5 around the known
-    system's mean and noise covariance (``moment``, the paper's red curve; its
-    only "radius" is 0, and it uses the default embedding only to break tied
-    decisions).  Methods with the same data, kernel and embedding sections
-    share one fitted embedding (``moment`` reuses ``defaults``'; its result
-    metadata say so and its ``fit_seconds`` is empty).
-
-    Writes ``tcl.csv`` (the transitions), one problem file and one result
-    folder per method (``paper.toml`` / ``paper/``, ``defaults.toml`` /
-    ``defaults/``, ``moment.toml`` / ``moment/``), ``groundtruth.csv``,
-    ``values.csv`` (method, radius, temperature, value, ground truth),
-    ``summary.csv`` (mean absolute error against the ground truth per method
-    and radius), ``reproduce.png`` (one panel per MMD-ball method, the moment
-    set drawn in red in each) and ``metadata.json``, atomically.
-
-    Returns
-    -------
-    dict
-        ``grid``, ``truth``, ``methods`` (name -> DPResult), ``summary`` rows.
-    """
-    import tomli_w
-
-    from kdrc.config.schema import parse_config
-    from kdrc.control.store import Staging, _dumps, save_result
-    from kdrc.io.plots import plot_reproduce, save_figure
-    from kdrc.io.tables import (
-        atomic_write_text,
-        file_sha256,
-        write_table_csv,
-        write_transitions_csv,
-    )
-    from kdrc.pipeline import solve_config
-    from kdrc.reference.groundtruth import grid_dp
-    from kdrc.reference.systems import TCL
-
-    rep = reporter or _Reporter(quiet=True)
-    t0 = time.perf_counter()
-    system = TCL()
-    staging = Staging(out, force)
-    with staging as tmp:
-        with rep.step(f"sampling {samples} transitions"):
-            tr = _tcl_transitions(system, samples, seed)
-            write_transitions_csv(tr, tmp / "tcl.csv")
-        results: dict[str, Any] = {}
-        titles: dict[str, str] = {}
-        timing: dict[str, dict] = {}
-        fitted: dict[str, tuple[str, Any]] = {}  # data, kernel and embedding -> (method, cme)
-        for name, (title, doc) in _tcl_methods("tcl.csv").items():
-            doc = {**doc, "embedding": {**doc.get("embedding", {}), "seed": seed}}
-            atomic_write_text(tmp / f"{name}.toml", tomli_w.dumps(doc))
-            cfg = parse_config(doc, base_dir=tmp, source=f"{name}.toml")
-            key = tomli_w.dumps({k: doc[k] for k in ("data", "kernel", "embedding") if k in doc})
-            shared = fitted.get(key)
-            cb, times = rep.solver(f"{name}: ")
-            res = solve_config(
-                cfg, transitions=tr, progress=cb, cme=None if shared is None else shared[1]
-            )
-            fitted.setdefault(key, (name, res.cme))
-            with rep.step(f"{name}: writing the result"):
-                save_result(
-                    res,
-                    tmp / name,
-                    config=cfg,
-                    metadata={
-                        "experiment": "reproduce tcl",
-                        "method": name,
-                        "fit_seconds": times.get("fit_seconds"),
-                        "solve_seconds": times.get("solve_seconds"),
-                        **({} if shared is None else {"embedding_fitted_by": shared[0]}),
-                    },
-                )
-            results[name], titles[name], timing[name] = res, title, times
-        problem = next(iter(results.values())).problem
-        grid = next(iter(results.values())).points
-        with rep.step(f"ground truth (grid DP, {cells} cells)"):
-            tg0 = time.perf_counter()
-            gt = grid_dp(system, problem, TCL_SAFE[0], TCL_SAFE[1], cells=cells)
-            truth = gt.value(grid, 0)
-            dense = np.linspace(TCL_GRID[0], TCL_GRID[1], 501)[:, None]
-            truth_dense = gt.value(dense, 0)
-            gt_seconds = round(time.perf_counter() - tg0, 3)
-        x = grid[:, 0]
-        inside = (x >= TCL_SAFE[0]) & (x <= TCL_SAFE[1])
-        summary, errors = [], {}
-        for name, res in results.items():
-            errors[name] = []
-            for i, r in enumerate(res.radii):
-                err = np.abs(res.values[i, 0] - truth)
-                errors[name].append(float(err.mean()))
-                summary.append(
-                    {
-                        "method": name,
-                        "radius": r,
-                        "mae": float(err.mean()),
-                        "mae_in_S": float(err[inside].mean()),
-                        "max_abs_error": float(err.max()),
-                        "fit_seconds": timing[name].get("fit_seconds"),
-                        "solve_seconds": timing[name].get("solve_seconds"),
-                    }
-                )
-        with rep.step("writing tables and the figure"):
-            cols = list(summary[0])
-            write_table_csv(tmp / "summary.csv", cols, [[s[c] for c in cols] for s in summary])
-            write_table_csv(
-                tmp / "groundtruth.csv", ["temp", "value"], np.column_stack([dense, truth_dense])
-            )
-            rows = [
-                [name, r, x[g], res.values[i, 0, g], truth[g]]
-                for name, res in results.items()
-                for i, r in enumerate(res.radii)
-                for g in range(x.size)
-            ]
-            write_table_csv(
-                tmp / "values.csv", ["method", "radius", "temp", "value", "truth"], rows
-            )
-            fig = plot_reproduce(
-                x,
-                {
-                    titles[n]: (res.radii, res.values[:, 0])
-                    for n, res in results.items()
-                    if n not in TCL_REFERENCE
-                },
-                (dense[:, 0], truth_dense),
-                TCL_SAFE,
-                errors={titles[n]: errors[n] for n in results},
-                references={
-                    titles[n]: (res.values[0, 0], TCL_REFERENCE[n])
-                    for n, res in results.items()
-                    if n in TCL_REFERENCE
-                },
-            )
-            save_figure(fig, tmp / "reproduce.png")
-            meta = {
-                "experiment": "reproduce tcl",
-                **run_metadata(),
-                "samples": samples,
-                "seed": seed,
-                "cells": cells,
-                "data_sha256": file_sha256(tmp / "tcl.csv"),
-                "groundtruth_seconds": gt_seconds,
-                "timing": timing,
-                "summary": summary,
-                "run_seconds": round(time.perf_counter() - t0, 3),
-                **(extra_metadata or {}),
-            }
-            atomic_write_text(tmp / "metadata.json", _dumps(meta))
-    return {"grid": grid, "truth": truth, "methods": results, "summary": summary}
+    t = Table(title=title)
+    for col in ("method", "ε", "MAE", "MAE in S", "max |err|", "fit s", "solve s"):
+        t.add_column(col, justify="right" if col != "method" else "left")
+    for s in run.summary:
+        t.add_row(
+            s["method"],
+            f"{s['radius']:g}",
+            f"{s['mae']:.4f}",
+            f"{s['mae_in_S']:.4f}",
+            f"{s['max_abs_error']:.4f}",
+            f"{s['fit_seconds']:.1f}" if s["fit_seconds"] is not None else "",
+            f"{s['solve_seconds']:.1f}" if s["solve_seconds"] is not None else "",
+        )
+    return t
 
 
 @app.command()
@@ -1489,6 +1091,8 @@ def reproduce(
 ) -> None:
     """Reproduce the paper's experiment: its settings beside the library's defaults and
     the ground truth; a figure (reproduce.png) and a summary table of the errors."""
+    from kdrc.experiments.tcl import reproduce_tcl
+
     t0 = time.perf_counter()
     with _errors():
         with _Reporter(quiet) as rep:
@@ -1498,26 +1102,12 @@ def reproduce(
                 seed=seed,
                 cells=cells,
                 force=force,
-                reporter=rep,
+                progress=rep.tasks(),
                 extra_metadata=_invocation(ctx),
             )
         if not quiet:
-            t = Table(
-                title=f"TCL, m = {samples}, seed {seed}: |v₀ − ground truth| on 35 points",
-            )
-            for col in ("method", "ε", "MAE", "MAE in S", "max |err|", "fit s", "solve s"):
-                t.add_column(col, justify="right" if col != "method" else "left")
-            for s in run["summary"]:
-                t.add_row(
-                    s["method"],
-                    f"{s['radius']:g}",
-                    f"{s['mae']:.4f}",
-                    f"{s['mae_in_S']:.4f}",
-                    f"{s['max_abs_error']:.4f}",
-                    f"{s['fit_seconds']:.1f}" if s["fit_seconds"] is not None else "",
-                    f"{s['solve_seconds']:.1f}" if s["solve_seconds"] is not None else "",
-                )
-            Console().print(t)
+            title = f"TCL, m = {samples}, seed {seed}: |v₀ − ground truth| on 35 points"
+            Console().print(_reproduce_table(run, title))
             Console(stderr=True).print(
                 f"wrote {out} in {time.perf_counter() - t0:.1f} s (figure: "
                 f"{Path(out) / 'reproduce.png'})",
