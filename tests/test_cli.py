@@ -423,6 +423,67 @@ def test_reproduce_tcl_returns_what_it_writes(tmp_path):
     assert meta["timing"]["paper"]["fit_seconds"] >= 0
 
 
+# ------------------------------------------------------------- help and startup
+
+
+def test_system_help_is_the_registry_s():
+    # the CLI writes the systems out (its help must not import numpy): they must agree
+    from kdrc.cli.common import SYSTEM_HELP, System
+
+    assert [s.value for s in System] == list(SYSTEMS)
+    assert SYSTEM_HELP == {
+        s.name: f"{s.description}, columns {', '.join((*s.state_names, *s.action_names))}"
+        for s in SYSTEMS.values()
+    }
+
+
+_PROBE = """
+import sys
+from kdrc.cli import main
+sys.argv = ["kdrc", *sys.argv[1:]]
+try:
+    main()
+except SystemExit:
+    pass
+loaded = sorted(
+    m for m in sys.modules
+    if m.split(".")[0] in ("numpy", "scipy", "matplotlib", "dask", "distributed")
+    or (m.startswith("kdrc.") and not m.startswith(("kdrc.cli", "kdrc._version")))
+)
+print("LOADED", " ".join(loaded), file=sys.stderr)
+"""
+
+
+def _loaded(*args: str, cwd=None) -> list[str]:
+    """The heavy modules (numpy, scipy, ..., kdrc's library) ``kdrc ARGS`` imports."""
+    p = subprocess.run(
+        [sys.executable, "-c", _PROBE, *args],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "COLUMNS": "100"},
+        cwd=cwd,
+        timeout=120,
+    )
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("LOADED"), p.stderr
+    return last.split()[1:]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [("--help",), ("--version",), ("solve", "--help"), ("simulate", "--help"), ("sweep", "--help")],
+)
+def test_help_imports_neither_numpy_nor_the_library(args):
+    # the deterministic stand-in for a fast start: help imports typer (and rich) only
+    assert _loaded(*args) == []
+
+
+def test_the_import_probe_sees_a_command_s_imports(tmp_path):
+    loaded = _loaded("simulate", "tcl", "-n", "5", "--out", "x.csv", "-q", cwd=tmp_path)
+    assert "numpy" in loaded and "kdrc.reference.systems" in loaded
+    assert (tmp_path / "x.csv").is_file()
+
+
 # ----------------------------------------------------------------- subprocess
 
 

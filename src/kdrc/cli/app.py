@@ -13,39 +13,45 @@ Long work shows rich progress bars on stderr; ``--quiet`` prints nothing but
 errors.  Every error kdrc knows about (bad data, a bad problem file, a folder
 it may not write to, ...) is one line on stderr and a non-zero exit status
 (1), never a traceback.
+
+Each command parses its options, calls the library and prints: ``simulate``,
+``solve``, ``validate`` and ``reproduce`` live in :mod:`kdrc.cli.commands`, what
+they share in :mod:`kdrc.cli.common`.  At module level the command line imports
+typer and the standard library only (numpy, rich and kdrc's library are imported
+when a command runs), so ``kdrc --help`` and every command's ``--help`` start fast.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import os
 import re
-import shlex
-import sys
 import time
-from collections.abc import Callable, Iterator
-from enum import Enum, StrEnum
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    SpinnerColumn,
-    TextColumn,
-    TimeElapsedColumn,
-)
-from rich.table import Table
 
 from kdrc._version import __version__
-from kdrc.core.errors import InputError, KdrcError
-from kdrc.core.provenance import run_metadata
-from kdrc.reference.systems import SYSTEMS
-from kdrc.validation import exact_solver as _exact_solver
+from kdrc.cli import commands
+from kdrc.cli.common import (
+    Force,
+    Lower,
+    NoiseSd,
+    NoiseUniform,
+    Quiet,
+    System,
+    Upper,
+    _floats,
+    _invocation,
+    _make_system,
+    _radii_words,
+    _Reporter,
+    _state_box,
+)
+from kdrc.cli.common import _errors as _command_errors
 
 app = typer.Typer(
     name="kdrc",
@@ -56,518 +62,45 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-
-#: Built-in systems (the choices of ``simulate``, ``validate --system`` and ``sweep
-#: --system``), one per entry of :data:`kdrc.reference.systems.SYSTEMS`.
-System = StrEnum("System", {name: name for name in SYSTEMS})  # type: ignore[misc]
-System.__doc__ = "Built-in systems (kdrc.reference.systems.SYSTEMS)."
+app.command()(commands.simulate)
+app.command()(commands.solve)
+app.command()(commands.validate)
 
 
-class Experiment(StrEnum):
-    """Experiments of the paper."""
+# ------------------------------------------------ names the sweep command uses
 
-    tcl = "tcl"
+# The sweep command below uses numpy, rich's Table and Console, kdrc's errors, the
+# provenance stamp and the exact ground-truth solver as module-level names.  Importing
+# them at module level would load numpy, scipy and rich at every start of the command
+# line, --help included; so they are bound when sweep starts: the first thing it does
+# is enter ``_errors()``, which binds them (``_bind_sweep_names``).
+np: Any = None
+Table: Any = None
+Console: Any = None
+InputError: Any = None
+KdrcError: Any = None
+run_metadata: Any = None
+_exact_solver: Any = None
 
 
-# --------------------------------------------------------------------- helpers
+def _bind_sweep_names() -> None:
+    """Bind the module-level names the sweep command uses (see above)."""
+    global np, Table, Console, InputError, KdrcError, run_metadata, _exact_solver
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
 
-
-def _radii_words(n: int) -> str:
-    return f"{n} radius" if n == 1 else f"{n} radii"
-
-
-def _one_line(msg: str) -> str:
-    return " ".join(str(msg).split())
+    from kdrc.core.errors import InputError, KdrcError
+    from kdrc.core.provenance import run_metadata
+    from kdrc.validation import exact_solver as _exact_solver
 
 
 @contextlib.contextmanager
 def _errors() -> Iterator[None]:
-    """Turn kdrc's errors (and OS errors) into one line on stderr and exit status 1."""
-    try:
+    """:func:`kdrc.cli.common._errors`, with the sweep command's names bound first."""
+    _bind_sweep_names()
+    with _command_errors():
         yield
-    except KdrcError as exc:
-        typer.echo(f"kdrc: error: {_one_line(str(exc))}", err=True)
-        raise typer.Exit(1) from None
-    except OSError as exc:
-        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        typer.echo(f"kdrc: error: {where}{_one_line(exc.strerror or str(exc))}", err=True)
-        raise typer.Exit(1) from None
-    except KeyboardInterrupt:
-        typer.echo("kdrc: interrupted", err=True)
-        raise typer.Exit(130) from None
-
-
-def _invocation(ctx: typer.Context) -> dict[str, Any]:
-    """The command line and the parsed arguments of the running command."""
-    if sys.argv and Path(sys.argv[0]).name in ("kdrc", "__main__.py"):
-        command = shlex.join(["kdrc", *sys.argv[1:]])
-    else:  # called in-process (typer's test runner, a notebook)
-        command = f"{ctx.command_path} {ctx.params}"
-    arguments = {k: (str(v) if isinstance(v, Path | Enum) else v) for k, v in ctx.params.items()}
-    return {"command": command, "arguments": arguments}
-
-
-class _Reporter:
-    """Rich progress bars on stderr (disabled by ``--quiet``)."""
-
-    def __init__(self, quiet: bool):
-        self.quiet = quiet
-        self.err = Console(stderr=True)
-        self.progress = Progress(
-            SpinnerColumn(),
-            TextColumn("{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            console=self.err,
-            disable=quiet,
-        )
-
-    def __enter__(self) -> _Reporter:
-        self.progress.__enter__()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.progress.__exit__(*exc)
-
-    def info(self, msg: str) -> None:
-        if not self.quiet:
-            self.progress.console.print(msg, highlight=False, soft_wrap=True)
-
-    @contextlib.contextmanager
-    def step(self, description: str) -> Iterator[None]:
-        task = self.progress.add_task(description, total=None)
-        yield
-        self.progress.update(task, total=1, completed=1)
-
-    def tasks(self) -> Callable[[str, int, int | None], None]:
-        """A ``progress(description, done, total)`` callback: one bar per description
-        (``total`` None: a spinner until it is known)."""
-        ids: dict[str, Any] = {}
-
-        def cb(description: str, done: int, total: int | None) -> None:
-            if description not in ids:
-                ids[description] = self.progress.add_task(description, total=total)
-            self.progress.update(ids[description], total=total, completed=done)
-
-        return cb
-
-    def solver(self, prefix: str) -> tuple[Callable[[str, int, int], None], dict[str, float]]:
-        """A ``progress(phase, done, total)`` callback for :func:`kdrc.config.schema.solve_config`,
-        and a dict that receives the fit and solve times."""
-        tasks: dict[str, Any] = {}
-        times: dict[str, float] = {}
-
-        def cb(phase: str, done: int, total: int) -> None:
-            now = time.perf_counter()
-            if phase not in tasks:
-                desc = f"{prefix}fitting the embedding" if phase == "fit" else f"{prefix}solving"
-                tasks[phase] = self.progress.add_task(desc, total=None if phase == "fit" else total)
-                times[f"{phase}_start"] = now
-            self.progress.update(tasks[phase], total=total, completed=done)
-            if done == total:
-                times[f"{phase}_seconds"] = round(now - times[f"{phase}_start"], 3)
-
-        return cb, times
-
-
-def _floats(values: list[str] | None, option: str) -> tuple[float, ...] | None:
-    """Numbers of a repeatable option whose values may also be comma lists."""
-    if not values:
-        return None
-    out: list[float] = []
-    for v in values:
-        for part in str(v).split(","):
-            part = part.strip()
-            try:
-                x = float(part)
-            except ValueError:
-                what = "an empty value" if not part else f"not a number: {part!r}"
-                raise InputError(f"{option}: {what} (in {v!r})") from None
-            if not math.isfinite(x):
-                raise InputError(f"{option}: expected finite numbers, got {part!r}")
-            out.append(x)
-    return tuple(out)
-
-
-def _spec(system: str) -> Any:
-    from kdrc.reference.systems import SYSTEMS
-
-    return SYSTEMS[str(system)]
-
-
-def _dims(spec: Any) -> str:
-    n = len(spec.state_names)
-    return f"{n} state dimension{'s' if n != 1 else ''} ({', '.join(spec.state_names)})"
-
-
-def _per_dimension(
-    values: list[str] | None, option: str, spec, *, allow_one: bool = False
-) -> tuple[float, ...] | None:
-    """One value per state dimension of ``spec`` (or one for all when ``allow_one``)."""
-    vals = _floats(values, option)
-    if vals is None:
-        return None
-    n = len(spec.state_names)
-    if len(vals) != n and not (allow_one and len(vals) == 1):
-        expect = f"one value or {n}" if allow_one and n > 1 else f"{n} value(s)"
-        raise InputError(
-            f"{option}: system {spec.name} has {_dims(spec)}; expected {expect} "
-            f"(repeat the option or give a comma list), got {len(vals)}"
-        )
-    return vals
-
-
-def _state_box(
-    spec, lower: list[str] | None, upper: list[str] | None
-) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """The box states are drawn from: ``--lower/--upper`` or the system's default."""
-    lo = _per_dimension(lower, "--lower", spec) or tuple(spec.lower)
-    hi = _per_dimension(upper, "--upper", spec) or tuple(spec.upper)
-    for i, name in enumerate(spec.state_names):
-        if lo[i] > hi[i]:
-            raise InputError(f"--lower {lo[i]:g} > --upper {hi[i]:g} for {name} (dimension {i})")
-    return lo, hi
-
-
-def _make_system(
-    system: str, noise_sd: list[str] | None, noise_uniform: float | None
-) -> tuple[Any, Any, str]:
-    """A built-in system with the noise options applied; and its noise in words."""
-    spec = _spec(system)
-    params: dict[str, Any] = {}
-    if noise_uniform is not None:
-        if "noise_uniform" not in spec.parameters:
-            raise InputError(
-                f"--noise-uniform: system {spec.name} has Gaussian noise (only tcl takes a "
-                "uniform noise law); use --noise-sd"
-            )
-        if noise_sd:
-            raise InputError("give --noise-sd or --noise-uniform, not both")
-        if not noise_uniform > 0:
-            raise InputError(f"--noise-uniform must be > 0, got {noise_uniform}")
-        params["noise_uniform"] = float(noise_uniform)
-    sd = _per_dimension(noise_sd, "--noise-sd", spec, allow_one=True)
-    if sd is not None:
-        bad = [x for x in sd if not x > 0]
-        if bad:
-            raise InputError(f"--noise-sd must be > 0, got {bad[0]:g}")
-        params["noise_sd"] = sd[0] if len(sd) == 1 else sd
-    try:
-        sys_ = spec(**params)
-    except KdrcError as exc:
-        raise InputError(f"system {spec.name}: {exc}") from None
-    if spec.name == "tcl":
-        if sd is not None:
-            noise = f"normal(0, {sd[0]:g})"
-        elif noise_uniform is not None:
-            noise = f"uniform(-{noise_uniform:g}, {noise_uniform:g})"
-        else:
-            noise = "authors' (normal sd 6.25 truncated to ±0.3608)"
-    else:
-        sds = getattr(sys_, "noise_sd", None)
-        noise = "the system's default"
-        if sds is not None:
-            noise = "normal(0, diag(sd²)), sd = (" + ", ".join(f"{x:g}" for x in sds) + ")"
-            noise += "" if sd is not None else " (default)"
-    return sys_, spec, noise
-
-
-def _system_of_result(system: str | None, tr) -> str:
-    """``--system``, or the built-in system whose column names the result's data has."""
-    from kdrc.reference.systems import SYSTEMS
-
-    if system is not None:
-        return str(system)
-    for name, spec in SYSTEMS.items():
-        if tuple(spec.state_names) == tuple(tr.state_names) and tuple(spec.action_names) == tuple(
-            tr.action_names
-        ):
-            return name
-    raise InputError(
-        f"the result's columns (state {list(tr.state_names)}, action {list(tr.action_names)}) "
-        f"match no built-in system; give --system ({', '.join(SYSTEMS)})"
-    )
-
-
-NoiseSd = Annotated[
-    list[str] | None,
-    typer.Option(
-        metavar="SD[,SD...]",
-        help="Noise law: normal with this standard deviation, one value or one per state "
-        "dimension (repeat the option or give a comma list); default: the system's.",
-    ),
-]
-NoiseUniform = Annotated[
-    float | None,
-    typer.Option(help="tcl only: noise uniform on [-W, W] (default: the authors')."),
-]
-Lower = Annotated[
-    list[str] | None,
-    typer.Option(
-        metavar="X[,X...]",
-        help="Lower corner of the box states are drawn from, one value per state dimension "
-        "(repeat the option or give a comma list); default: the system's box.",
-    ),
-]
-Upper = Annotated[
-    list[str] | None,
-    typer.Option(metavar="X[,X...]", help="Upper corner of that box (as --lower)."),
-]
-Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")]
-Force = Annotated[
-    bool,
-    typer.Option(
-        help="Write into an existing non-empty folder (or over a file); only kdrc's own "
-        "files are replaced, nothing else is deleted."
-    ),
-]
-
-
-def _systems_help() -> str:
-    from kdrc.reference.systems import SYSTEMS
-
-    return "; ".join(
-        f"{s.name}: {s.description}, columns {', '.join((*s.state_names, *s.action_names))}"
-        for s in SYSTEMS.values()
-    )
-
-
-# -------------------------------------------------------------------- simulate
-
-
-@app.command()
-def simulate(
-    system: Annotated[System, typer.Argument(help="Built-in system: " + _systems_help())],
-    out: Annotated[Path, typer.Option("--out", "-o", help="CSV file to write.")],
-    samples: Annotated[int, typer.Option("--samples", "-n", min=1, help="Transitions.")] = 7000,
-    seed: Annotated[int, typer.Option(help="Seed of every draw.")] = 0,
-    lower: Lower = None,
-    upper: Upper = None,
-    noise_sd: NoiseSd = None,
-    noise_uniform: NoiseUniform = None,
-    force: Force = False,
-    quiet: Quiet = False,
-) -> None:
-    """Draw transitions of a built-in system into a CSV file.
-
-    States are uniform in the box from --lower to --upper (default: the system's), actions
-    uniform over the system's finite action set; the columns are the system's state
-    names, action names and the state names with "_next" (e.g. temp, on, temp_next
-    for tcl; pos, vel, acc, pos_next, vel_next for double-integrator).
-    """
-    from kdrc.io.tables import write_transitions_csv
-    from kdrc.reference.systems import sample_transitions
-
-    with _errors():
-        sys_, spec, noise = _make_system(system, noise_sd, noise_uniform)
-        lo, hi = _state_box(spec, lower, upper)
-        if out.exists() and not force:
-            raise KdrcError(f"{out}: exists; use --force to replace it")
-        tr = sample_transitions(
-            sys_,
-            samples,
-            lower=lo,
-            upper=hi,
-            seed=seed,
-            state_names=spec.state_names,
-            action_names=spec.action_names,
-        )
-        write_transitions_csv(tr, out, force=True)
-        if not quiet:
-            names = [
-                *spec.state_names,
-                *spec.action_names,
-                *(f"{s}_next" for s in spec.state_names),
-            ]
-            Console(stderr=True).print(
-                f"wrote {samples} transitions of {spec.name} (noise {noise}, seed {seed}, states "
-                f"in {list(lo)}..{list(hi)}) to {out}; columns {', '.join(names)}",
-                highlight=False,
-                soft_wrap=True,
-            )
-
-
-# ----------------------------------------------------------------------- solve
-
-
-def _summary_table(result, title: str) -> Table:
-    t = Table(title=title)
-    t.add_column("ε", justify="right")
-    t.add_column("min v₀", justify="right")
-    t.add_column("mean v₀", justify="right")
-    t.add_column("max v₀", justify="right")
-    for i, r in enumerate(result.radii):
-        v = result.values[i, 0]
-        t.add_row(f"{r:g}", f"{v.min():.4f}", f"{v.mean():.4f}", f"{v.max():.4f}")
-    return t
-
-
-@app.command()
-def solve(
-    ctx: typer.Context,
-    problem: Annotated[Path, typer.Argument(help="TOML problem file.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Result folder to write.")],
-    force: Force = False,
-    quiet: Quiet = False,
-) -> None:
-    """Solve the problem a TOML file describes and write the result folder.
-
-    The folder holds values.csv, result.npz, problem.toml (resolved),
-    metadata.json, value_function.png and policy.png; kdrc.load_result(DIR)
-    reads it back.
-    """
-    from kdrc.config.schema import load_config
-    from kdrc.control.store import check_output_dir, save_result
-    from kdrc.io.tables import file_sha256
-    from kdrc.pipeline import solve_config
-
-    t0 = time.perf_counter()
-    with _errors():
-        cfg = load_config(problem)
-        check_output_dir(out, force)
-        tr = cfg.load_data()  # every input is checked before any progress is shown
-        cfg.grid()  # the output points (a points file is read and checked here)
-        with _Reporter(quiet) as rep:
-            rep.info(
-                f"{cfg.data.path}: {tr.m} transitions, state {list(tr.state_names)}, "
-                f"action {list(tr.action_names)}"
-            )
-            cb, times = rep.solver("")
-            result = solve_config(cfg, transitions=tr, progress=cb)
-            with rep.step("writing the result"):
-                meta = {
-                    **_invocation(ctx),
-                    "problem_file": str(problem.resolve()),
-                    "problem_file_sha256": file_sha256(problem),
-                    "fit_seconds": times.get("fit_seconds"),
-                    "solve_seconds": times.get("solve_seconds"),
-                    "run_seconds": round(time.perf_counter() - t0, 3),
-                }
-                path = save_result(result, out, force=force, config=cfg, metadata=meta)
-        if not quiet:
-            cme = result.cme
-            Console().print(_summary_table(result, f"{problem.name}: values at stage 0"))
-            Console(stderr=True).print(
-                f"kernel {cme.kernel_}, λ = {cme.regularization_:.6g} ({cme.convention}); "
-                f"wrote {path}",
-                highlight=False,
-                soft_wrap=True,
-            )
-
-
-# -------------------------------------------------------------------- validate
-
-
-def _validation_table(report, title: str) -> Any:
-    from rich.table import Table
-
-    t = Table(title=title)
-    for col in ("ε", "|v − MC|", "CI covers v", "|exact − MC|", "gap to optimum"):
-        t.add_column(col, justify="right")
-    for s in report.summary():
-        exact = s["exact_mc_error"] is not None
-        t.add_row(
-            f"{s['radius']:g}",
-            f"{s['mc_error']:.4f}",
-            f"{s['coverage']:.0%}",
-            f"{s['exact_mc_error']:.4f}" if exact else "",
-            f"{s['gap']:.4f}" if exact else "",
-        )
-    return t
-
-
-@app.command()
-def validate(
-    ctx: typer.Context,
-    directory: Annotated[Path, typer.Argument(help="Result folder (from kdrc solve).")],
-    system: Annotated[
-        System | None,
-        typer.Option(help="The true system (default: the one whose column names the data has)."),
-    ] = None,
-    rollouts: Annotated[
-        int | None,
-        typer.Option(
-            min=1,
-            help="Rollouts per point (default: what fits about 30 s of policy evaluations, "
-            "50 to 1000).",
-        ),
-    ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the rollouts.")] = 0,
-    cells: Annotated[
-        int | None,
-        typer.Option(
-            min=2,
-            help="Cells (per dimension) of the exact grid DP (default 2000 in 1-D, 150 in 2-D).",
-        ),
-    ] = None,
-    noise_sd: NoiseSd = None,
-    noise_uniform: NoiseUniform = None,
-    quiet: Quiet = False,
-) -> None:
-    """Check a result's policy on the true system: Monte Carlo rollouts from the output
-    points and, for 1-D and 2-D states, the exact values (grid DP of the policy and of the
-    optimum; 2-D with the system's independent noise coordinates).
-
-    Writes validation.csv, validation.json (settings, timings) and validation.png into the
-    result folder.  The table gives, per radius and averaged over the points: |computed −
-    Monte Carlo|, how often the Monte Carlo confidence interval covers the computed value,
-    |exact value of the policy − Monte Carlo|, and the policy's gap to the optimum.
-    """
-    from kdrc.control.result import load_result
-    from kdrc.control.store import _dumps, read_manifest
-    from kdrc.core.provenance import run_metadata
-    from kdrc.io.plots import save_figure
-    from kdrc.io.tables import atomic_write_text, write_table_csv
-    from kdrc.validation import plan_validation
-
-    t0 = time.perf_counter()
-    with _errors():
-        if noise_uniform is not None and system is not None:
-            _make_system(system, noise_sd, noise_uniform)  # an impossible option: say so first
-        read_manifest(directory)
-        result = load_result(directory)  # no progress yet: an error below is one line
-        name = _system_of_result(system, result.cme.transitions_)
-        sys_, _, noise = _make_system(name, noise_sd, noise_uniform)
-        plan = plan_validation(
-            result,
-            sys_,
-            rollouts=rollouts,
-            cells=cells,
-            source=str(directory),
-            system_name=f"system {name}",
-        )
-        with _Reporter(quiet) as rep:
-            rep.info(
-                f"{name}: {result.points.shape[0]} points, {_radii_words(len(result.radii))}, "
-                f"{plan.rollouts} rollouts per point"
-                f"{' (automatic)' if plan.rollouts_automatic else ''}; "
-                f"exact ground truth: {plan.exact}"
-            )
-            task = rep.progress.add_task("Monte Carlo and policy evaluation", total=plan.steps)
-            report = plan.run(
-                seed=seed, progress=lambda done, _: rep.progress.update(task, completed=done)
-            )
-            write_table_csv(directory / "validation.csv", *report.table())
-            meta = {
-                "system": name,
-                "noise": noise,
-                **report.settings(),
-                "run_seconds": round(time.perf_counter() - t0, 3),
-                **run_metadata(**_invocation(ctx)),
-            }
-            atomic_write_text(directory / "validation.json", _dumps(meta))
-            save_figure(report.figure(), directory / "validation.png")
-        if not quiet:
-            title = f"validation on {name}, {report.rollouts} rollouts per point"
-            Console().print(_validation_table(report, title))
-            Console(stderr=True).print(
-                f"noise {noise}; Monte Carlo {report.monte_carlo_seconds:.1f} s, exact "
-                f"{report.exact_seconds:.1f} s; wrote validation.csv, validation.json and "
-                f"validation.png in {directory}",
-                highlight=False,
-                soft_wrap=True,
-            )
 
 
 # ----------------------------------------------------------------------- sweep
@@ -1054,66 +587,7 @@ def sweep(
             )
 
 
-# ------------------------------------------------------------------- reproduce
-
-
-def _reproduce_table(run, title: str) -> Any:
-    from rich.table import Table
-
-    t = Table(title=title)
-    for col in ("method", "ε", "MAE", "MAE in S", "max |err|", "fit s", "solve s"):
-        t.add_column(col, justify="right" if col != "method" else "left")
-    for s in run.summary:
-        t.add_row(
-            s["method"],
-            f"{s['radius']:g}",
-            f"{s['mae']:.4f}",
-            f"{s['mae_in_S']:.4f}",
-            f"{s['max_abs_error']:.4f}",
-            f"{s['fit_seconds']:.1f}" if s["fit_seconds"] is not None else "",
-            f"{s['solve_seconds']:.1f}" if s["solve_seconds"] is not None else "",
-        )
-    return t
-
-
-@app.command()
-def reproduce(
-    ctx: typer.Context,
-    experiment: Annotated[Experiment, typer.Argument(help="Which experiment.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write.")] = Path(
-        "demo-output"
-    ),
-    samples: Annotated[int, typer.Option("--samples", "-n", min=2, help="Transitions m.")] = 7000,
-    seed: Annotated[int, typer.Option(help="Seed of the data and the selection.")] = 0,
-    cells: Annotated[int, typer.Option(min=10, help="Cells of the ground-truth grid DP.")] = 4000,
-    force: Force = False,
-    quiet: Quiet = False,
-) -> None:
-    """Reproduce the paper's experiment: its settings beside the library's defaults and
-    the ground truth; a figure (reproduce.png) and a summary table of the errors."""
-    from kdrc.experiments.tcl import reproduce_tcl
-
-    t0 = time.perf_counter()
-    with _errors():
-        with _Reporter(quiet) as rep:
-            run = reproduce_tcl(
-                out,
-                samples=samples,
-                seed=seed,
-                cells=cells,
-                force=force,
-                progress=rep.tasks(),
-                extra_metadata=_invocation(ctx),
-            )
-        if not quiet:
-            title = f"TCL, m = {samples}, seed {seed}: |v₀ − ground truth| on 35 points"
-            Console().print(_reproduce_table(run, title))
-            Console(stderr=True).print(
-                f"wrote {out} in {time.perf_counter() - t0:.1f} s (figure: "
-                f"{Path(out) / 'reproduce.png'})",
-                highlight=False,
-                soft_wrap=True,
-            )
+app.command()(commands.reproduce)
 
 
 @app.callback(invoke_without_command=True)
@@ -1127,9 +601,7 @@ def _root(
 
 def main() -> None:
     """Entry point of the ``kdrc`` command."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    os.environ["MPLBACKEND"] = "Agg"  # no display: matplotlib reads it when first imported
     app()
 
 

@@ -1,0 +1,327 @@
+"""The commands ``simulate``, ``solve``, ``validate`` and ``reproduce``.
+
+Each parses its options, calls the library and prints; :mod:`kdrc.cli.app` registers
+them.  numpy, rich and every kdrc module are imported inside the commands, so their
+help starts fast.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from kdrc.cli.common import (
+    Experiment,
+    Force,
+    Lower,
+    NoiseSd,
+    NoiseUniform,
+    Quiet,
+    System,
+    Upper,
+    _errors,
+    _invocation,
+    _make_system,
+    _print_err,
+    _print_table,
+    _radii_words,
+    _Reporter,
+    _state_box,
+    _system_of_result,
+    systems_help,
+)
+
+__all__ = ["reproduce", "simulate", "solve", "validate"]
+
+
+# -------------------------------------------------------------------- simulate
+
+
+def simulate(
+    system: Annotated[System, typer.Argument(help="Built-in system: " + systems_help())],
+    out: Annotated[Path, typer.Option("--out", "-o", help="CSV file to write.")],
+    samples: Annotated[int, typer.Option("--samples", "-n", min=1, help="Transitions.")] = 7000,
+    seed: Annotated[int, typer.Option(help="Seed of every draw.")] = 0,
+    lower: Lower = None,
+    upper: Upper = None,
+    noise_sd: NoiseSd = None,
+    noise_uniform: NoiseUniform = None,
+    force: Force = False,
+    quiet: Quiet = False,
+) -> None:
+    """Draw transitions of a built-in system into a CSV file.
+
+    States are uniform in the box from --lower to --upper (default: the system's), actions
+    uniform over the system's finite action set; the columns are the system's state
+    names, action names and the state names with "_next" (e.g. temp, on, temp_next
+    for tcl; pos, vel, acc, pos_next, vel_next for double-integrator).
+    """
+    from kdrc.core.errors import KdrcError
+    from kdrc.io.tables import write_transitions_csv
+    from kdrc.reference.systems import sample_transitions
+
+    with _errors():
+        sys_, spec, noise = _make_system(system, noise_sd, noise_uniform)
+        lo, hi = _state_box(spec, lower, upper)
+        if out.exists() and not force:
+            raise KdrcError(f"{out}: exists; use --force to replace it")
+        tr = sample_transitions(
+            sys_,
+            samples,
+            lower=lo,
+            upper=hi,
+            seed=seed,
+            state_names=spec.state_names,
+            action_names=spec.action_names,
+        )
+        write_transitions_csv(tr, out, force=True)
+        if not quiet:
+            names = [
+                *spec.state_names,
+                *spec.action_names,
+                *(f"{s}_next" for s in spec.state_names),
+            ]
+            _print_err(
+                f"wrote {samples} transitions of {spec.name} (noise {noise}, seed {seed}, states "
+                f"in {list(lo)}..{list(hi)}) to {out}; columns {', '.join(names)}"
+            )
+
+
+# ----------------------------------------------------------------------- solve
+
+
+def _summary_table(result, title: str) -> Any:
+    from rich.table import Table
+
+    t = Table(title=title)
+    t.add_column("ε", justify="right")
+    t.add_column("min v₀", justify="right")
+    t.add_column("mean v₀", justify="right")
+    t.add_column("max v₀", justify="right")
+    for i, r in enumerate(result.radii):
+        v = result.values[i, 0]
+        t.add_row(f"{r:g}", f"{v.min():.4f}", f"{v.mean():.4f}", f"{v.max():.4f}")
+    return t
+
+
+def solve(
+    ctx: typer.Context,
+    problem: Annotated[Path, typer.Argument(help="TOML problem file.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Result folder to write.")],
+    force: Force = False,
+    quiet: Quiet = False,
+) -> None:
+    """Solve the problem a TOML file describes and write the result folder.
+
+    The folder holds values.csv, result.npz, problem.toml (resolved),
+    metadata.json, value_function.png and policy.png; kdrc.load_result(DIR)
+    reads it back.
+    """
+    from kdrc.config.schema import load_config
+    from kdrc.control.store import check_output_dir, save_result
+    from kdrc.io.tables import file_sha256
+    from kdrc.pipeline import solve_config
+
+    t0 = time.perf_counter()
+    with _errors():
+        cfg = load_config(problem)
+        check_output_dir(out, force)
+        tr = cfg.load_data()  # every input is checked before any progress is shown
+        cfg.grid()  # the output points (a points file is read and checked here)
+        with _Reporter(quiet) as rep:
+            rep.info(
+                f"{cfg.data.path}: {tr.m} transitions, state {list(tr.state_names)}, "
+                f"action {list(tr.action_names)}"
+            )
+            cb, times = rep.solver("")
+            result = solve_config(cfg, transitions=tr, progress=cb)
+            with rep.step("writing the result"):
+                meta = {
+                    **_invocation(ctx),
+                    "problem_file": str(problem.resolve()),
+                    "problem_file_sha256": file_sha256(problem),
+                    "fit_seconds": times.get("fit_seconds"),
+                    "solve_seconds": times.get("solve_seconds"),
+                    "run_seconds": round(time.perf_counter() - t0, 3),
+                }
+                path = save_result(result, out, force=force, config=cfg, metadata=meta)
+        if not quiet:
+            cme = result.cme
+            _print_table(_summary_table(result, f"{problem.name}: values at stage 0"))
+            _print_err(
+                f"kernel {cme.kernel_}, λ = {cme.regularization_:.6g} ({cme.convention}); "
+                f"wrote {path}"
+            )
+
+
+# -------------------------------------------------------------------- validate
+
+
+def _validation_table(report, title: str) -> Any:
+    from rich.table import Table
+
+    t = Table(title=title)
+    for col in ("ε", "|v − MC|", "CI covers v", "|exact − MC|", "gap to optimum"):
+        t.add_column(col, justify="right")
+    for s in report.summary():
+        exact = s["exact_mc_error"] is not None
+        t.add_row(
+            f"{s['radius']:g}",
+            f"{s['mc_error']:.4f}",
+            f"{s['coverage']:.0%}",
+            f"{s['exact_mc_error']:.4f}" if exact else "",
+            f"{s['gap']:.4f}" if exact else "",
+        )
+    return t
+
+
+def validate(
+    ctx: typer.Context,
+    directory: Annotated[Path, typer.Argument(help="Result folder (from kdrc solve).")],
+    system: Annotated[
+        System | None,
+        typer.Option(help="The true system (default: the one whose column names the data has)."),
+    ] = None,
+    rollouts: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Rollouts per point (default: what fits about 30 s of policy evaluations, "
+            "50 to 1000).",
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the rollouts.")] = 0,
+    cells: Annotated[
+        int | None,
+        typer.Option(
+            min=2,
+            help="Cells (per dimension) of the exact grid DP (default 2000 in 1-D, 150 in 2-D).",
+        ),
+    ] = None,
+    noise_sd: NoiseSd = None,
+    noise_uniform: NoiseUniform = None,
+    quiet: Quiet = False,
+) -> None:
+    """Check a result's policy on the true system: Monte Carlo rollouts from the output
+    points and, for 1-D and 2-D states, the exact values (grid DP of the policy and of the
+    optimum; 2-D with the system's independent noise coordinates).
+
+    Writes validation.csv, validation.json (settings, timings) and validation.png into the
+    result folder.  The table gives, per radius and averaged over the points: |computed −
+    Monte Carlo|, how often the Monte Carlo confidence interval covers the computed value,
+    |exact value of the policy − Monte Carlo|, and the policy's gap to the optimum.
+    """
+    from kdrc.control.result import load_result
+    from kdrc.control.store import _dumps, read_manifest
+    from kdrc.core.provenance import run_metadata
+    from kdrc.io.plots import save_figure
+    from kdrc.io.tables import atomic_write_text, write_table_csv
+    from kdrc.validation import plan_validation
+
+    t0 = time.perf_counter()
+    with _errors():
+        if noise_uniform is not None and system is not None:
+            _make_system(system, noise_sd, noise_uniform)  # an impossible option: say so first
+        read_manifest(directory)
+        result = load_result(directory)  # no progress yet: an error below is one line
+        name = _system_of_result(system, result.cme.transitions_)
+        sys_, _, noise = _make_system(name, noise_sd, noise_uniform)
+        plan = plan_validation(
+            result,
+            sys_,
+            rollouts=rollouts,
+            cells=cells,
+            source=str(directory),
+            system_name=f"system {name}",
+        )
+        with _Reporter(quiet) as rep:
+            rep.info(
+                f"{name}: {result.points.shape[0]} points, {_radii_words(len(result.radii))}, "
+                f"{plan.rollouts} rollouts per point"
+                f"{' (automatic)' if plan.rollouts_automatic else ''}; "
+                f"exact ground truth: {plan.exact}"
+            )
+            task = rep.progress.add_task("Monte Carlo and policy evaluation", total=plan.steps)
+            report = plan.run(
+                seed=seed, progress=lambda done, _: rep.progress.update(task, completed=done)
+            )
+            write_table_csv(directory / "validation.csv", *report.table())
+            meta = {
+                "system": name,
+                "noise": noise,
+                **report.settings(),
+                "run_seconds": round(time.perf_counter() - t0, 3),
+                **run_metadata(**_invocation(ctx)),
+            }
+            atomic_write_text(directory / "validation.json", _dumps(meta))
+            save_figure(report.figure(), directory / "validation.png")
+        if not quiet:
+            title = f"validation on {name}, {report.rollouts} rollouts per point"
+            _print_table(_validation_table(report, title))
+            _print_err(
+                f"noise {noise}; Monte Carlo {report.monte_carlo_seconds:.1f} s, exact "
+                f"{report.exact_seconds:.1f} s; wrote validation.csv, validation.json and "
+                f"validation.png in {directory}"
+            )
+
+
+# ------------------------------------------------------------------- reproduce
+
+
+def _reproduce_table(run, title: str) -> Any:
+    from rich.table import Table
+
+    t = Table(title=title)
+    for col in ("method", "ε", "MAE", "MAE in S", "max |err|", "fit s", "solve s"):
+        t.add_column(col, justify="right" if col != "method" else "left")
+    for s in run.summary:
+        t.add_row(
+            s["method"],
+            f"{s['radius']:g}",
+            f"{s['mae']:.4f}",
+            f"{s['mae_in_S']:.4f}",
+            f"{s['max_abs_error']:.4f}",
+            f"{s['fit_seconds']:.1f}" if s["fit_seconds"] is not None else "",
+            f"{s['solve_seconds']:.1f}" if s["solve_seconds"] is not None else "",
+        )
+    return t
+
+
+def reproduce(
+    ctx: typer.Context,
+    experiment: Annotated[Experiment, typer.Argument(help="Which experiment.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write.")] = Path(
+        "demo-output"
+    ),
+    samples: Annotated[int, typer.Option("--samples", "-n", min=2, help="Transitions m.")] = 7000,
+    seed: Annotated[int, typer.Option(help="Seed of the data and the selection.")] = 0,
+    cells: Annotated[int, typer.Option(min=10, help="Cells of the ground-truth grid DP.")] = 4000,
+    force: Force = False,
+    quiet: Quiet = False,
+) -> None:
+    """Reproduce the paper's experiment: its settings beside the library's defaults and
+    the ground truth; a figure (reproduce.png) and a summary table of the errors."""
+    from kdrc.experiments.tcl import reproduce_tcl
+
+    t0 = time.perf_counter()
+    with _errors():
+        with _Reporter(quiet) as rep:
+            run = reproduce_tcl(
+                out,
+                samples=samples,
+                seed=seed,
+                cells=cells,
+                force=force,
+                progress=rep.tasks(),
+                extra_metadata=_invocation(ctx),
+            )
+        if not quiet:
+            title = f"TCL, m = {samples}, seed {seed}: |v₀ − ground truth| on 35 points"
+            _print_table(_reproduce_table(run, title))
+            _print_err(
+                f"wrote {out} in {time.perf_counter() - t0:.1f} s (figure: "
+                f"{Path(out) / 'reproduce.png'})"
+            )
