@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import subprocess
@@ -10,6 +11,7 @@ import tomllib
 
 import numpy as np
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from issue_example import EXAMPLE
@@ -424,6 +426,117 @@ def test_reproduce_tcl_returns_what_it_writes(tmp_path):
 
 
 # ------------------------------------------------------------- help and startup
+
+
+def premature_breaks(text: str, width: int) -> list[str]:
+    """Lines of rendered help that end although the next line's first word would fit.
+
+    rich wraps greedily, so a line followed by more text of its paragraph is full: the
+    next word did not fit.  Checked: the description (between the usage line and the
+    first panel) and the help column of a Commands panel.  One column of slack.
+    """
+    lines = text.splitlines()
+    bad: list[str] = []
+
+    def check(block: list[str], room: int) -> None:
+        for a, b in itertools.pairwise(block):
+            if a.strip() and b.strip() and len(a.rstrip()) + 1 + len(b.split()[0]) <= room:
+                bad.append(a.strip())
+
+    start = next(i for i, line in enumerate(lines) if line.strip().startswith("Usage:")) + 1
+    description = []
+    for line in lines[start:]:
+        if line.lstrip().startswith("╭"):
+            break
+        description.append(line.removeprefix(" "))
+    check(description, width - 3)  # one column of padding on either side
+    rows, inside = [], False
+    for line in lines:
+        s = line.strip()
+        if s.startswith("╭") and "Commands" in s:
+            inside = True
+        elif inside and s.startswith("╰"):
+            break
+        elif inside:
+            rows.append(s[2:-2])  # inside "│ " and " │"
+    if rows:
+        name = rows[0].split()[0]
+        x0 = len(rows[0]) - len(rows[0][len(name) :].lstrip())  # where the help column starts
+        column = []
+        for r in rows:
+            if r[:x0].strip():  # a new command: a new paragraph
+                column.append("")
+            column.append(r[x0:])
+        check(column, len(rows[0]) - x0 - 1)
+    return bad
+
+
+def _help(target, *args: str) -> str:
+    res = CliRunner().invoke(target, [*args, "--help"], env={"COLUMNS": "100"})
+    assert res.exit_code == 0, res.output
+    return res.stdout
+
+
+def test_the_wrap_check_finds_a_hard_wrapped_docstring():
+    # typer's rich help keeps a docstring's single newlines: the check must see that
+    plain = typer.Typer()
+
+    @plain.command()
+    def hard(x: int = 0) -> None:
+        """First line.
+
+        A second paragraph, hard-wrapped at a narrow width so that its lines
+        end long before the terminal does.
+        """
+
+    @plain.command()
+    def other() -> None:
+        """Another command."""
+
+    assert premature_breaks(_help(plain, "hard"), 100) == [
+        "A second paragraph, hard-wrapped at a narrow width so that its lines"
+    ]
+
+
+@pytest.mark.parametrize("command", [None, "simulate", "solve", "validate", "sweep", "reproduce"])
+def test_help_paragraphs_wrap_cleanly(command):
+    text = _help(app, *([command] if command else []))
+    assert premature_breaks(text, 100) == [], text
+    if command == "simulate":  # lists every built-in system
+        assert all(name in text for name in SYSTEMS)
+
+
+def test_option_help_has_no_hard_line_breaks():
+    group = typer.main.get_command(app)
+    for name, command in group.commands.items():
+        assert all("\n" not in p for p in command.help.split("\n\n")), name
+        for p in command.params:
+            assert "\n" not in (getattr(p, "help", None) or ""), (name, p.name)
+
+
+def test_paragraphs_joins_lines_and_keeps_lists_and_examples():
+    from kdrc.cli.helptext import paragraphs
+
+    doc = """Title line
+    continued.
+
+    A paragraph
+    over  two lines.
+
+    - an item
+      wrapped
+    - another
+
+        kdrc solve a.toml
+        kdrc solve b.toml
+    \f
+    hidden
+    text"""
+    assert paragraphs(doc) == (
+        "Title line continued.\n\nA paragraph over two lines.\n\n- an item wrapped\n"
+        "- another\n\n    kdrc solve a.toml\n    kdrc solve b.toml\n\f\nhidden\ntext"
+    )
+    assert paragraphs(None) is None
 
 
 def test_system_help_is_the_registry_s():

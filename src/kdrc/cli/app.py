@@ -52,8 +52,9 @@ from kdrc.cli.common import (
     _state_box,
 )
 from kdrc.cli.common import _errors as _command_errors
+from kdrc.cli.helptext import ReflowingTyper
 
-app = typer.Typer(
+app = ReflowingTyper(
     name="kdrc",
     help="Kernel distributionally robust control: safe and optimal policies from recorded "
     "transitions.",
