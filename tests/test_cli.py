@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import subprocess
@@ -10,11 +11,13 @@ import tomllib
 
 import numpy as np
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from cli_issue_problem_file import EXAMPLE
-from kdrc import load_result, read_transitions
+from kdrc import InputError, load_result, read_transitions
 from kdrc.cli.app import app
+from kdrc.reference.systems import SYSTEMS
 
 # The problem file of the issue, verbatim.
 
@@ -288,6 +291,41 @@ def test_validate(solved):
     load_result(out)  # the result is still complete
 
 
+def test_validate_writes_what_the_library_computes(solved):
+    # kdrc.validation is what the command runs: the same settings give the same table
+    from kdrc.reference.systems import TCL
+    from kdrc.validation import plan_validation, validate_result
+
+    out, _ = solved
+    res = run("validate", out, "--rollouts", 30, "--seed", 5, "--cells", 300, "-q")
+    assert res.exit_code == 0, res.output
+    result = load_result(out)
+    plan = plan_validation(result, TCL(), rollouts=30, cells=300)
+    assert (plan.rollouts, plan.rollouts_automatic, plan.exact) == (30, False, "grid_dp, 300 cells")
+    steps = []
+    report = plan.run(seed=5, progress=lambda done, total: steps.append((done, total)))
+    assert steps == [(k, 7) for k in range(1, 8)]  # 3 radii × (rollouts, exact) + optimum
+    header, rows = report.table()
+    lines = (out / "validation.csv").read_text().splitlines()
+    assert lines[0] == ",".join(header) and len(lines) == 1 + len(rows) == 1 + 3 * 35
+    got = np.array([[float(c) for c in line.split(",")] for line in lines[1:]])
+    assert np.array_equal(got, np.array(rows, dtype=float))
+    meta = json.loads((out / "validation.json").read_text())
+    assert {k: meta[k] for k in ("rollouts", "seed", "exact", "cells", "points")} == {
+        "rollouts": 30,
+        "seed": 5,
+        "exact": "grid_dp, 300 cells",
+        "cells": 300,
+        "points": 35,
+    }
+    assert [s["radius"] for s in report.summary()] == [0.0, 0.01, 0.05]
+    assert all(s["gap"] >= -1e-9 for s in report.summary())  # no policy beats the optimum
+    again = validate_result(result, TCL(), rollouts=30, seed=5, cells=300)
+    assert np.array_equal(again.policy_values, report.policy_values)
+    with pytest.raises(InputError, match="4 and 2"):
+        plan_validation(result, SYSTEMS["cwh"]())
+
+
 def test_validate_other_noise_and_errors(solved, tmp_path):
     out, _ = solved
     res = run("validate", out, "--rollouts", 5, "--cells", 200, "--noise-sd", 0.2, "-q")
@@ -361,6 +399,202 @@ def test_reproduce_reduced(tmp_path):
     assert res.exit_code == 0, res.output
     assert (out / "mine.txt").read_text() == "keep"
     assert load_result(out / "paper").cme.transitions_.m == 60
+
+
+def test_reproduce_tcl_returns_what_it_writes(tmp_path):
+    from kdrc.experiments.tcl import TCL_RADII, reproduce_tcl
+
+    steps: dict[str, list] = {}
+    run_ = reproduce_tcl(
+        tmp_path / "r",
+        samples=60,
+        cells=200,
+        progress=lambda desc, done, total: steps.setdefault(desc, []).append((done, total)),
+    )
+    assert run_.path == tmp_path / "r" and set(run_.methods) == {"paper", "defaults", "moment"}
+    assert run_.grid.shape == (35, 1) and run_.truth.shape == (35,)
+    summary = (tmp_path / "r" / "summary.csv").read_text().splitlines()
+    assert len(summary) == 1 + len(run_.summary) == 1 + 2 * len(TCL_RADII) + 1
+    assert [row.split(",")[0] for row in summary[1:]] == [s["method"] for s in run_.summary]
+    assert steps["sampling 60 transitions"] == [(0, None), (1, 1)]
+    assert steps["paper: fitting the embedding"][-1] == (1, 1)
+    assert steps["moment: solving"][-1] == (18, 18)
+    assert "moment: fitting the embedding" not in steps  # it shares the defaults' embedding
+    meta = json.loads((tmp_path / "r" / "metadata.json").read_text())
+    assert meta["timing"]["moment"].get("fit_seconds") is None
+    assert meta["timing"]["paper"]["fit_seconds"] >= 0
+
+
+# ------------------------------------------------------------- help and startup
+
+
+def premature_breaks(text: str, width: int) -> list[str]:
+    """Lines of rendered help that end although the next line's first word would fit.
+
+    rich wraps greedily, so a line followed by more text of its paragraph is full: the
+    next word did not fit.  Checked: the description (between the usage line and the
+    first panel) and the help column of a Commands panel.  One column of slack.
+    """
+    lines = text.splitlines()
+    bad: list[str] = []
+
+    def check(block: list[str], room: int) -> None:
+        for a, b in itertools.pairwise(block):
+            if a.strip() and b.strip() and len(a.rstrip()) + 1 + len(b.split()[0]) <= room:
+                bad.append(a.strip())
+
+    start = next(i for i, line in enumerate(lines) if line.strip().startswith("Usage:")) + 1
+    description = []
+    for line in lines[start:]:
+        if line.lstrip().startswith("╭"):
+            break
+        description.append(line.removeprefix(" "))
+    check(description, width - 3)  # one column of padding on either side
+    rows, inside = [], False
+    for line in lines:
+        s = line.strip()
+        if s.startswith("╭") and "Commands" in s:
+            inside = True
+        elif inside and s.startswith("╰"):
+            break
+        elif inside:
+            rows.append(s[2:-2])  # inside "│ " and " │"
+    if rows:
+        name = rows[0].split()[0]
+        x0 = len(rows[0]) - len(rows[0][len(name) :].lstrip())  # where the help column starts
+        column = []
+        for r in rows:
+            if r[:x0].strip():  # a new command: a new paragraph
+                column.append("")
+            column.append(r[x0:])
+        check(column, len(rows[0]) - x0 - 1)
+    return bad
+
+
+def _help(target, *args: str) -> str:
+    res = CliRunner().invoke(target, [*args, "--help"], env={"COLUMNS": "100"})
+    assert res.exit_code == 0, res.output
+    return res.stdout
+
+
+def test_the_wrap_check_finds_a_hard_wrapped_docstring():
+    # typer's rich help keeps a docstring's single newlines: the check must see that
+    plain = typer.Typer()
+
+    @plain.command()
+    def hard(x: int = 0) -> None:
+        """First line.
+
+        A second paragraph, hard-wrapped at a narrow width so that its lines
+        end long before the terminal does.
+        """
+
+    @plain.command()
+    def other() -> None:
+        """Another command."""
+
+    assert premature_breaks(_help(plain, "hard"), 100) == [
+        "A second paragraph, hard-wrapped at a narrow width so that its lines"
+    ]
+
+
+@pytest.mark.parametrize("command", [None, "simulate", "solve", "validate", "sweep", "reproduce"])
+def test_help_paragraphs_wrap_cleanly(command):
+    text = _help(app, *([command] if command else []))
+    assert premature_breaks(text, 100) == [], text
+    if command == "simulate":  # lists every built-in system
+        assert all(name in text for name in SYSTEMS)
+
+
+def test_option_help_has_no_hard_line_breaks():
+    group = typer.main.get_command(app)
+    for name, command in group.commands.items():
+        assert all("\n" not in p for p in command.help.split("\n\n")), name
+        for p in command.params:
+            assert "\n" not in (getattr(p, "help", None) or ""), (name, p.name)
+
+
+def test_paragraphs_joins_lines_and_keeps_lists_and_examples():
+    from kdrc.cli.helptext import paragraphs
+
+    doc = """Title line
+    continued.
+
+    A paragraph
+    over  two lines.
+
+    - an item
+      wrapped
+    - another
+
+        kdrc solve a.toml
+        kdrc solve b.toml
+    \f
+    hidden
+    text"""
+    assert paragraphs(doc) == (
+        "Title line continued.\n\nA paragraph over two lines.\n\n- an item wrapped\n"
+        "- another\n\n    kdrc solve a.toml\n    kdrc solve b.toml\n\f\nhidden\ntext"
+    )
+    assert paragraphs(None) is None
+
+
+def test_system_help_is_the_registry_s():
+    # the CLI writes the systems out (its help must not import numpy): they must agree
+    from kdrc.cli.common import SYSTEM_HELP, System
+
+    assert [s.value for s in System] == list(SYSTEMS)
+    assert SYSTEM_HELP == {
+        s.name: f"{s.description}, columns {', '.join((*s.state_names, *s.action_names))}"
+        for s in SYSTEMS.values()
+    }
+
+
+_PROBE = """
+import sys
+from kdrc.cli import main
+sys.argv = ["kdrc", *sys.argv[1:]]
+try:
+    main()
+except SystemExit:
+    pass
+loaded = sorted(
+    m for m in sys.modules
+    if m.split(".")[0] in ("numpy", "scipy", "matplotlib", "dask", "distributed")
+    or (m.startswith("kdrc.") and not m.startswith(("kdrc.cli", "kdrc._version")))
+)
+print("LOADED", " ".join(loaded), file=sys.stderr)
+"""
+
+
+def _loaded(*args: str, cwd=None) -> list[str]:
+    """The heavy modules (numpy, scipy, ..., kdrc's library) ``kdrc ARGS`` imports."""
+    p = subprocess.run(
+        [sys.executable, "-c", _PROBE, *args],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "COLUMNS": "100"},
+        cwd=cwd,
+        timeout=120,
+    )
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("LOADED"), p.stderr
+    return last.split()[1:]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [("--help",), ("--version",), ("solve", "--help"), ("simulate", "--help"), ("sweep", "--help")],
+)
+def test_help_imports_neither_numpy_nor_the_library(args):
+    # the deterministic stand-in for a fast start: help imports typer (and rich) only
+    assert _loaded(*args) == []
+
+
+def test_the_import_probe_sees_a_command_s_imports(tmp_path):
+    loaded = _loaded("simulate", "tcl", "-n", "5", "--out", "x.csv", "-q", cwd=tmp_path)
+    assert "numpy" in loaded and "kdrc.reference.systems" in loaded
+    assert (tmp_path / "x.csv").is_file()
 
 
 # ----------------------------------------------------------------- subprocess
