@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from kdrc.core.errors import InputError
-from kdrc.core.problems import Box, CostProblem
+from kdrc.core.problems import Box
 from kdrc.reference.groundtruth import MonteCarloResult, grid_dp, grid_dp_nd, monte_carlo
 
 __all__ = [
@@ -116,12 +116,12 @@ class _PolicyTable:
 def _exact_box(problem, points: np.ndarray, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The box of the exact grid DP: the safe set, or (cost) the points' and data's range
     widened by half its width on each side."""
-    if isinstance(problem, CostProblem):
+    s = problem.state_sets.get("safe_set")
+    if s is None:  # a cost problem: the grid must hold where the states go
         lo = np.minimum(points.min(axis=0), states.min(axis=0))
         hi = np.maximum(points.max(axis=0), states.max(axis=0))
         w = np.where(hi > lo, hi - lo, 1.0)
         return lo - 0.5 * w, hi + 0.5 * w
-    s = problem.safe_set
     if not isinstance(s, Box):
         raise InputError("the exact ground truth needs a box safe set")
     return np.asarray(s.lower, dtype=float), np.asarray(s.upper, dtype=float)
@@ -276,7 +276,7 @@ class Validation:
             ``gap``: mean gap of the policy to the optimum (>= 0).  The last two are None
             without an exact solver.
         """
-        sign = -1.0 if isinstance(self.problem, CostProblem) else 1.0  # the gap is >= 0
+        sign = 1.0 if self.problem.maximize else -1.0  # the gap is >= 0
         ev, opt = self.policy_values, self.optimal_values
         out: list[dict[str, float | None]] = []
         for i, r in enumerate(self.radii):
