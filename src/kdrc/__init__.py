@@ -6,9 +6,10 @@ dynamic programming for safety, reach-avoid and cost problems.
 
 The package is layered; each subpackage imports only those below it:
 
-``cli`` → ``experiments`` → ``pipeline`` / ``distributed`` → ``control`` →
-``config`` → ``io`` → ``ambiguity`` → ``embedding`` → ``reference`` / ``solvers`` →
-``kernels`` → ``core``.
+``cli`` → ``experiments`` / ``validation`` → ``pipeline`` / ``distributed`` →
+``control`` → ``config`` → ``io`` → ``ambiguity`` → ``embedding`` →
+``reference`` / ``solvers`` → ``kernels`` → ``core`` (the contract in
+``pyproject.toml``, checked by import-linter in ``make test``).
 
 ``import kdrc`` imports none of them: the names below are loaded on first use,
 so the command line and worker processes start quickly.
@@ -65,6 +66,8 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("results_equal", "save_result"), "kdrc.control.store"),
     **dict.fromkeys(("Config", "load_config"), "kdrc.config.schema"),
     "solve_config": "kdrc.pipeline",
+    "validate_result": "kdrc.validation",
+    "json_schema": "kdrc.config.toml",
     **dict.fromkeys(("read_transitions", "write_transitions_csv"), "kdrc.io.tables"),
     **dict.fromkeys(
         ("embedding_error", "grid_dp", "grid_dp_nd", "monte_carlo", "tensor_grid"),
@@ -133,6 +136,7 @@ __all__ = [
     "embedding_error",
     "grid_dp",
     "grid_dp_nd",
+    "json_schema",
     "load_config",
     "load_result",
     "mean_embedding",
@@ -145,6 +149,7 @@ __all__ = [
     "solve",
     "solve_config",
     "tensor_grid",
+    "validate_result",
     "write_transitions_csv",
 ]
 
@@ -168,6 +173,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from kdrc.ambiguity.moment import Moment
     from kdrc.ambiguity.nominal import Nominal
     from kdrc.config.schema import Config, load_config
+    from kdrc.config.toml import json_schema
     from kdrc.control.dp import DPResult, solve
     from kdrc.control.result import load_result
     from kdrc.control.store import results_equal, save_result
@@ -223,3 +229,4 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         authors_tcl_noise,
         sample_transitions,
     )
+    from kdrc.validation import validate_result
