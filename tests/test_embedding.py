@@ -225,3 +225,111 @@ def test_rank_revealing_exact_path_matches_dense_cholesky():
     a = solve(problem, fast, MMDBall((0.0, 0.01)), points=q).values
     b = solve(problem, dense, MMDBall((0.0, 0.01)), points=q).values
     np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+# ------------------------------------------------------------ estimator contract
+
+
+def test_init_only_stores_and_fit_validates():
+    from kdrc import check_is_fitted
+
+    cme = ConditionalMeanEmbedding(regularization=-1.0, convention="scaled")  # not checked yet
+    assert set(vars(cme)) == set(cme.get_params())
+    with pytest.raises(NotFittedError, match="ConditionalMeanEmbedding is not fitted"):
+        check_is_fitted(cme)
+    _, tr = _tcl_data(60)
+    with pytest.raises(InputError, match="convention"):
+        cme.fit(tr)
+    assert set(vars(cme)) == set(cme.get_params())  # a failed fit leaves it unfitted
+    for bad, match in [
+        (dict(kernel=Gaussian(1.0)), "StateActionKernel"),
+        (dict(normalize="yes"), "normalize"),
+        (dict(selection_subsample=0), "selection_subsample"),
+        (dict(seed=1.5), "seed"),
+        (dict(approximation="nystrom"), "approximation"),
+    ]:
+        with pytest.raises(InputError, match=match):
+            ConditionalMeanEmbedding(**bad).fit(tr)
+    fitted = ConditionalMeanEmbedding(regularization=0.5, bandwidth=None)
+    assert fitted.fit(tr) is fitted
+    check_is_fitted(fitted)
+    fitted_attrs = {k for k in vars(fitted) if not k.startswith("_")} - set(fitted.get_params())
+    assert fitted_attrs and all(k.endswith("_") for k in fitted_attrs)
+    with pytest.raises(InputError, match="estimator instance"):
+        check_is_fitted(ConditionalMeanEmbedding)
+
+
+def test_get_params_set_params_round_trip():
+    from kdrc import Nystrom
+
+    k = StateActionKernel(Gaussian(20.0), CubicSpline(), "sum")
+    cme = ConditionalMeanEmbedding(k, regularization=0.3, approximation=Nystrom(rank=20))
+    params = cme.get_params()
+    assert params == cme.get_params(deep=False)  # no parameter is an estimator
+    assert list(params) == [
+        "kernel",
+        "regularization",
+        "convention",
+        "bandwidth",
+        "normalize",
+        "selection_subsample",
+        "seed",
+        "approximation",
+        "factorization",
+    ]
+    assert params["kernel"] is k and params["regularization"] == 0.3
+    other = ConditionalMeanEmbedding()
+    assert other.set_params(**params) is other
+    assert other.get_params() == params
+    assert other.set_params() is other
+    other.set_params(regularization=2.0, convention="paper")
+    assert (other.regularization, other.convention) == (2.0, "paper")
+    assert cme.regularization == 0.3  # the original is untouched
+
+
+def test_set_params_with_a_bad_name_fails():
+    cme = ConditionalMeanEmbedding()
+    with pytest.raises(InputError, match=r"no parameter 'gamma'; valid parameters: kernel, regul"):
+        cme.set_params(regularization=1.0, gamma=3.0)
+    with pytest.raises(InputError, match="'kernel' is not an estimator"):
+        cme.set_params(kernel__state=Gaussian(1.0))
+
+
+def test_clone_is_unfitted_with_equal_params_and_refits_identically():
+    from kdrc import check_is_fitted, clone
+
+    _, tr = _tcl_data(300)
+    k = StateActionKernel(Gaussian(20.0), Delta())
+    cme = ConditionalMeanEmbedding(k, regularization="auto", bandwidth="auto").fit(tr)
+    c = clone(cme)
+    assert type(c) is ConditionalMeanEmbedding and c is not cme
+    assert c.get_params() == cme.get_params()
+    assert c.kernel is k  # a frozen kernel spec is shared, not copied
+    with pytest.raises(NotFittedError):
+        check_is_fitted(c)
+    assert set(vars(c)) == set(c.get_params())
+    c.fit(tr)
+    q, acts = np.array([[19.5], [20.7], [21.9]]), np.array([[0.0], [1.0]])
+    v = np.random.default_rng(0).random((tr.m, 2))
+    assert np.array_equal(c.expect(v, q, acts), cme.expect(v, q, acts))
+    assert np.array_equal(c.weights(q, acts), cme.weights(q, acts))
+    assert c.kernel_ == cme.kernel_ and c.lambda_eff_ == cme.lambda_eff_
+    with pytest.raises(InputError, match="clone expects an estimator"):
+        clone(k)
+
+
+def test_sklearn_clone_works_on_the_embedding():
+    base = pytest.importorskip("sklearn.base")
+    from kdrc import check_is_fitted
+
+    _, tr = _tcl_data(120)
+    cme = ConditionalMeanEmbedding(regularization=0.5, bandwidth=None).fit(tr)
+    c = base.clone(cme)
+    assert type(c) is ConditionalMeanEmbedding and c.get_params() == cme.get_params()
+    with pytest.raises(NotFittedError):
+        check_is_fitted(c)
+    c.fit(tr)
+    q, acts = np.array([[20.0]]), np.array([[0.0], [1.0]])
+    assert np.array_equal(
+        c.expect(tr.next_states[:, 0], q, acts), cme.expect(tr.next_states[:, 0], q, acts)
+    )

@@ -56,6 +56,8 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("Nystrom", "RandomFourier"), "kdrc.kernels.features"),
     **dict.fromkeys(("ConditionalMeanEmbedding", "mean_embedding", "mmd"), "kdrc.embedding.cme"),
     "RKHSNorm": "kdrc.embedding.rkhs",
+    "clone": "kdrc.embedding.base",
+    "check_is_fitted": "kdrc.core.validation",
     **dict.fromkeys(("MMDBall", "MMDSupport", "Moment", "Nominal"), "kdrc.ambiguity.sets"),
     **dict.fromkeys(("DPResult", "solve"), "kdrc.control.dp"),
     "load_result": "kdrc.control.result",
@@ -127,6 +129,8 @@ __all__ = [
     "Transitions",
     "__version__",
     "authors_tcl_noise",
+    "check_is_fitted",
+    "clone",
     "embedding_error",
     "grid_dp",
     "grid_dp_nd",
@@ -184,6 +188,8 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         SafetyProblem,
     )
     from kdrc.core.transitions import Transitions
+    from kdrc.core.validation import check_is_fitted
+    from kdrc.embedding.base import clone
     from kdrc.embedding.cme import ConditionalMeanEmbedding, mean_embedding, mmd
     from kdrc.embedding.rkhs import RKHSNorm
     from kdrc.io.tables import read_transitions, write_transitions_csv

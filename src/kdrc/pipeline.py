@@ -21,8 +21,9 @@ from kdrc.config.schema import (
     resolve_config,
 )
 from kdrc.control.dp import solve
-from kdrc.core.errors import ConfigError, InputError, KdrcError
+from kdrc.core.errors import ConfigError, InputError, KdrcError, NotFittedError
 from kdrc.core.transitions import Transitions
+from kdrc.core.validation import check_is_fitted
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 
 __all__ = ["solve_config"]
@@ -66,8 +67,10 @@ def solve_config(
         config = replace(config, output=default_grid(tr.states.min(axis=0), tr.states.max(axis=0)))
         points = config.grid()
     if cme is not None:
-        if getattr(cme, "transitions_", None) is None:
-            raise InputError("solve_config: the given embedding is not fitted")
+        try:
+            check_is_fitted(cme)
+        except NotFittedError as exc:
+            raise NotFittedError(f"solve_config: the given embedding: {exc}") from None
         if cme.transitions_.m != tr.m or not np.array_equal(
             cme.transitions_.next_states, tr.next_states
         ):

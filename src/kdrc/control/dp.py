@@ -31,10 +31,10 @@ from kdrc.control.backup import (
     terminal_values,
 )
 from kdrc.control.result import DPResult
-from kdrc.core.errors import InputError, NotFittedError, ShapeError
+from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.problems import CostProblem, Problem, ReachAvoidProblem, SafetyProblem
 from kdrc.core.provenance import run_metadata
-from kdrc.core.validation import as_matrix
+from kdrc.core.validation import as_matrix, check_is_fitted
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import row_blocks
 
@@ -46,8 +46,7 @@ DEFAULT_CACHE_BYTES = 1536 * 2**20
 
 
 def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding) -> None:
-    if getattr(cme, "_factor", None) is None:
-        raise NotFittedError("the embedding is not fitted: call cme.fit(transitions) first")
+    check_is_fitted(cme)
     tr = cme.transitions_
     if problem.action_array.shape[1] != tr.action_dim:
         raise ShapeError(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kdrc.core.errors import InputError, ShapeError
+from kdrc.core.errors import InputError, NotFittedError, ShapeError
 
 
 def as_matrix(x, name: str, dim: int | None = None) -> np.ndarray:
@@ -66,3 +66,41 @@ def nonnegative(value: float, name: str) -> float:
     if not np.isfinite(v) or v < 0:
         raise InputError(f"{name} must be a finite number >= 0, got {value!r}")
     return v
+
+
+def check_is_fitted(estimator, attributes: str | list[str] | tuple[str, ...] | None = None) -> None:
+    """Raise :class:`~kdrc.core.errors.NotFittedError` unless ``estimator`` is fitted.
+
+    The rule of scikit-learn's ``check_is_fitted``: an estimator with a
+    ``__sklearn_is_fitted__`` method is fitted when it returns True; otherwise
+    it is fitted when it has every attribute named in ``attributes`` or, with
+    ``attributes=None``, any public attribute whose name ends in ``"_"`` (what
+    ``fit`` sets).
+
+    Parameters
+    ----------
+    estimator : object with a ``fit`` method
+    attributes : str or sequence of str, optional
+        Fitted attributes that must exist.
+
+    Raises
+    ------
+    InputError
+        ``estimator`` is a class, or has no ``fit`` method.
+    NotFittedError
+        It is not fitted; the message names its class and says to call ``fit``.
+    """
+    if isinstance(estimator, type) or not callable(getattr(estimator, "fit", None)):
+        what = estimator.__name__ if isinstance(estimator, type) else type(estimator).__name__
+        raise InputError(f"expected an estimator instance (with a fit method), got {what}")
+    if attributes is not None:
+        names = [attributes] if isinstance(attributes, str) else list(attributes)
+        fitted = all(hasattr(estimator, a) for a in names)
+    elif callable(getattr(estimator, "__sklearn_is_fitted__", None)):
+        fitted = bool(estimator.__sklearn_is_fitted__())
+    else:
+        fitted = any(k.endswith("_") and not k.startswith("__") for k in vars(estimator))
+    if not fitted:
+        raise NotFittedError(
+            f"this {type(estimator).__name__} is not fitted yet: call fit(...) before using it"
+        )

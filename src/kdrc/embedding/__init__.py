@@ -1,6 +1,17 @@
 """The conditional mean embedding of the transition law, its selection, RKHS norms and MMD."""
 
+from kdrc.core.validation import check_is_fitted
+from kdrc.embedding.base import BaseEstimator, clone
 from kdrc.embedding.cme import ConditionalMeanEmbedding, QueryGram, mean_embedding, mmd
 from kdrc.embedding.rkhs import RKHSNorm
 
-__all__ = ["ConditionalMeanEmbedding", "QueryGram", "RKHSNorm", "mean_embedding", "mmd"]
+__all__ = [
+    "BaseEstimator",
+    "ConditionalMeanEmbedding",
+    "QueryGram",
+    "RKHSNorm",
+    "check_is_fitted",
+    "clone",
+    "mean_embedding",
+    "mmd",
+]

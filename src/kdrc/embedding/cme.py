@@ -21,9 +21,10 @@ from typing import Literal
 
 import numpy as np
 
-from kdrc.core.errors import InputError, NotFittedError, ShapeError
+from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.transitions import Transitions
-from kdrc.core.validation import as_matrix, positive
+from kdrc.core.validation import as_matrix, check_is_fitted, positive
+from kdrc.embedding.base import BaseEstimator
 from kdrc.kernels.base import (
     DEFAULT_BLOCK_BYTES,
     Delta,
@@ -32,7 +33,12 @@ from kdrc.kernels.base import (
     StateActionKernel,
     row_blocks,
 )
-from kdrc.kernels.features import Approximation, FeatureCME
+from kdrc.kernels.features import (
+    Approximation,
+    FeatureCME,
+    Nystrom,
+    RandomFourier,
+)
 from kdrc.kernels.lowrank import (
     DEFAULT_MAX_RANK_FRACTION,
     DenseSolver,
@@ -293,12 +299,16 @@ def default_state_kernel(next_states: np.ndarray) -> Gaussian:
     )
 
 
-@dataclass
-class ConditionalMeanEmbedding:
+@dataclass(eq=False)
+class ConditionalMeanEmbedding(BaseEstimator):
     """Conditional mean embedding of a transition law, estimated from transitions.
 
-    Follows scikit-learn's estimator contract: parameters are stored as given,
-    ``fit`` does the work and returns ``self``, fitted attributes end in ``_``.
+    Follows scikit-learn's estimator contract: ``__init__`` only stores the
+    parameters (they are checked by ``fit``), ``fit`` does the work and returns
+    ``self``, fitted attributes end in ``_``; :meth:`get_params`,
+    :meth:`set_params` and :func:`kdrc.embedding.clone` (or ``sklearn.base.clone``)
+    work as in scikit-learn, and :func:`kdrc.embedding.check_is_fitted` tells a
+    fitted embedding.  Equality is identity, as for scikit-learn estimators.
 
     Parameters
     ----------
@@ -367,14 +377,19 @@ class ConditionalMeanEmbedding:
     seed: int = 0
     approximation: Approximation | None = None
     factorization: Literal["auto", "dense"] = "auto"
-    _factor: BlockCholesky | FeatureCME | None = field(default=None, init=False, repr=False)
 
     # -- fitting
-    def _validate(self) -> None:
+    def _validate_params(self) -> None:
+        """Check the parameters (at fit time: ``__init__`` and ``set_params`` only store them)."""
+        if self.kernel is not None and not isinstance(self.kernel, StateActionKernel):
+            raise InputError(
+                f"kernel must be a StateActionKernel or None, got {type(self.kernel).__name__} "
+                "(wrap a state kernel as StateActionKernel(state, Delta()))"
+            )
         if self.convention not in ("unscaled", "paper"):
             raise InputError(f"convention must be 'unscaled' or 'paper', got {self.convention!r}")
         if self.regularization != "auto":
-            if isinstance(self.regularization, str):
+            if isinstance(self.regularization, str | bool) or self.regularization is None:
                 raise InputError(
                     f"regularization must be a number > 0 or 'auto', got {self.regularization!r}"
                 )
@@ -383,10 +398,49 @@ class ConditionalMeanEmbedding:
             raise InputError(f"factorization must be 'auto' or 'dense', got {self.factorization!r}")
         if self.bandwidth not in (None, "auto"):
             raise InputError(f"bandwidth must be 'auto' or None, got {self.bandwidth!r}")
+        if not isinstance(self.normalize, bool | np.bool_):
+            raise InputError(f"normalize must be True or False, got {self.normalize!r}")
+        for name, low in (("selection_subsample", 1), ("seed", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
+                raise InputError(f"{name} must be an integer >= {low}, got {v!r}")
+        if self.approximation is not None and not isinstance(
+            self.approximation, Nystrom | RandomFourier
+        ):
+            raise InputError(
+                "approximation must be None, kdrc.Nystrom(...) or kdrc.RandomFourier(...), got "
+                f"{type(self.approximation).__name__}"
+            )
+
+    def __sklearn_is_fitted__(self) -> bool:
+        """Whether :meth:`fit` has completed."""
+        return "_factor" in vars(self)
+
+    def _reset_fitted(self) -> None:
+        """Forget everything fitted: every attribute that is not a parameter."""
+        params = set(self._get_param_names())
+        for name in [k for k in vars(self) if k not in params]:
+            delattr(self, name)
 
     def fit(self, transitions: Transitions) -> ConditionalMeanEmbedding:
-        """Fit the embedding to ``transitions`` (one Cholesky factorisation)."""
-        self._validate()
+        """Fit the embedding to ``transitions`` (one Cholesky factorisation).
+
+        Parameters are checked here.  A failed fit leaves the estimator unfitted.
+
+        Returns
+        -------
+        self
+        """
+        self._reset_fitted()
+        try:
+            self._fit(transitions)
+        except BaseException:
+            self._reset_fitted()
+            raise
+        return self
+
+    def _fit(self, transitions: Transitions) -> None:
+        self._validate_params()
         if not isinstance(transitions, Transitions):
             raise InputError("fit expects a kdrc.Transitions object")
         kernel = self.kernel or StateActionKernel(default_state_kernel(transitions.next_states))
@@ -427,27 +481,14 @@ class ConditionalMeanEmbedding:
         if self.approximation is not None:
             X, A = transitions.states, transitions.actions
             self._X = X
-            self._factor = FeatureCME.fit(self.approximation, kernel, X, A, lam_eff)
+            factor = FeatureCME.fit(self.approximation, kernel, X, A, lam_eff)
             self.jitter_ = 0.0
-            self.rank_ = self._factor.rank
-            self._ones_alpha = (
-                self._factor.coefficients(np.ones((m, 1))) if self.normalize else None
-            )
-            return self
-        groups = action_groups(kernel, transitions.actions)
-        if groups is not None:
-            # order the data by action so that each block is a contiguous slice
-            order = np.concatenate(groups)
-            if np.any(order != np.arange(m)):
-                self.order_ = order
-            sizes = np.cumsum([0] + [len(g) for g in groups])
-            groups = [slice(int(a), int(b)) for a, b in itertools.pairwise(sizes)]
-        X, A = transitions.states, transitions.actions
-        if self.order_ is not None:
-            X, A = X[self.order_], A[self.order_]
-        self._X = X
-        if groups is not None:
-            self._group_actions = np.stack([A[g.start] for g in groups])
+            self.rank_ = factor.rank
+            self._ones_alpha = factor.coefficients(np.ones((m, 1))) if self.normalize else None
+            self._factor = factor
+            return
+        groups = self._prepare_groups()
+        X, A = self._X, self._internal(transitions.actions)
         pk = PairKernel(kernel, X.shape[1])
         Z = np.hstack([X, A])
         factors = tuple(
@@ -463,23 +504,36 @@ class ConditionalMeanEmbedding:
             )
             for ix in (groups or [slice(None)])
         )
-        self._factor = BlockCholesky(None if groups is None else tuple(groups), factors)
-        self.jitter_ = self._factor.jitter
+        factor = BlockCholesky(None if groups is None else tuple(groups), factors)
+        self.jitter_ = factor.jitter
         ranks = [f.rank for f in factors]
         self.rank_ = None if None in ranks else int(sum(ranks))
-        self._ones_alpha = self._factor.solve(np.ones(m)) if self.normalize else None
-        return self
+        self._ones_alpha = factor.solve(np.ones(m)) if self.normalize else None
+        self._factor = factor
 
-    def _check_fitted(self) -> None:
-        if self._factor is None:
-            raise NotFittedError(
-                "this ConditionalMeanEmbedding is not fitted: call fit(transitions)"
-            )
+    def _prepare_groups(self) -> list[slice] | None:
+        """Order the data by action (``order_``, ``_X``, ``_group_actions``) when ``K_Y`` is
+        block diagonal over the actions; the contiguous blocks, or None."""
+        transitions, m = self.transitions_, self.transitions_.m
+        groups = action_groups(self.kernel_, transitions.actions)
+        slices = None
+        if groups is not None:
+            # order the data by action so that each block is a contiguous slice
+            order = np.concatenate(groups)
+            if np.any(order != np.arange(m)):
+                self.order_ = order
+            sizes = np.cumsum([0] + [len(g) for g in groups])
+            slices = [slice(int(a), int(b)) for a, b in itertools.pairwise(sizes)]
+        self._X = self._internal(transitions.states)
+        if slices is not None:
+            A = self._internal(transitions.actions)
+            self._group_actions = np.stack([A[g.start] for g in slices])
+        return slices
 
     # -- queries
     @property
     def m(self) -> int:
-        self._check_fitted()
+        check_is_fitted(self)
         return self.transitions_.m
 
     def query_gram(self, states, max_bytes: int = DEFAULT_BLOCK_BYTES) -> QueryGram:
@@ -489,7 +543,7 @@ class ConditionalMeanEmbedding:
         dynamic programme computes it once and reuses it across stages and radii.
         On the low-rank path it holds the query features (n, r) instead.
         """
-        self._check_fitted()
+        check_is_fitted(self)
         Q = as_matrix(states, "states", self.transitions_.state_dim)
         if isinstance(self._factor, FeatureCME):
             return QueryGram(None, self._factor.state_map.transform(Q, max_bytes), self.m, states=Q)
@@ -497,13 +551,13 @@ class ConditionalMeanEmbedding:
 
     def query_bytes(self, n: int) -> int:
         """Bytes of the query Gram (or query features) of ``n`` query states."""
-        self._check_fitted()
+        check_is_fitted(self)
         width = self._factor.state_map.dim if isinstance(self._factor, FeatureCME) else self.m
         return 8 * n * width
 
     def solve(self, values: np.ndarray) -> np.ndarray:
         """``(K_Y + λ_eff I)^{-1} values`` with the stored factor (internal data order)."""
-        self._check_fitted()
+        check_is_fitted(self)
         return self._factor.solve(values)
 
     def _internal(self, V: np.ndarray) -> np.ndarray:
@@ -532,7 +586,7 @@ class ConditionalMeanEmbedding:
         -------
         (n, M) or (n, M, R) array
         """
-        self._check_fitted()
+        check_is_fitted(self)
         V = np.asarray(values, dtype=float)
         squeeze = V.ndim == 1
         V = V.reshape(V.shape[0], -1)
@@ -607,7 +661,7 @@ class ConditionalMeanEmbedding:
 
         Forms an (n·M, m) array; prefer :meth:`expect` for large queries.
         """
-        self._check_fitted()
+        check_is_fitted(self)
         if gram is None:
             gram = self.query_gram(states)
         if isinstance(self._factor, FeatureCME):

@@ -37,7 +37,7 @@ from scipy import sparse, special, stats
 
 from kdrc.core.errors import InputError, NumericalError, ShapeError
 from kdrc.core.problems import Box, CostProblem, ReachAvoidProblem, SafetyProblem
-from kdrc.core.validation import as_matrix, check_finite
+from kdrc.core.validation import as_matrix, check_finite, check_is_fitted
 
 Policy = Callable[[int, np.ndarray], Any]
 
@@ -1352,7 +1352,7 @@ def embedding_error(cme, system, states, actions, *, block: int = 2048) -> np.nd
     """
     from kdrc.kernels.base import Gaussian
 
-    cme._check_fitted()
+    check_is_fitted(cme)
     kernel = cme.output_kernel_
     if not isinstance(kernel, Gaussian):
         raise InputError(
