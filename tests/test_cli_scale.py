@@ -487,7 +487,7 @@ def test_sweep_unreachable_scheduler_fails_with_one_line(work, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_sweep_refuses_a_non_empty_folder_and_unsweepable_files(work, tmp_path):
+def test_sweep_refuses_a_non_empty_folder_and_radii_for_a_set_without_them(work, tmp_path):
     out = tmp_path / "o"
     out.mkdir()
     (out / "mine.txt").write_text("keep")
@@ -495,6 +495,71 @@ def test_sweep_refuses_a_non_empty_folder_and_unsweepable_files(work, tmp_path):
     assert_fails(run("sweep", work / "tcl.toml", "--out", out, *serial), "not empty", "--force")
     ok(run("sweep", work / "tcl.toml", "--out", out, *serial, "--force"))
     assert (out / "mine.txt").read_text() == "keep" and (out / "sweep.csv").is_file()
-    p = work / "tcl-approx-sweep.toml"
-    p.write_text(TCL_PROBLEM.replace("EMBEDDING", 'approximation = { type = "nystrom" }'))
-    assert_fails(run("sweep", p, "--out", tmp_path / "n", *serial), "embedding.approximation")
+    p = work / "tcl-moment-sweep.toml"
+    p.write_text(_with_ambiguity(TCL_PROBLEM.replace("EMBEDDING\n", ""), MOMENT))
+    cmd = ["sweep", p, "--out", tmp_path / "n", "--scheduler", "serial", "-q"]
+    assert_fails(run(*cmd, "--radii", "0,0.01"), "ambiguity.type = 'moment' has no radii")
+    assert not (tmp_path / "n").exists()
+
+
+def _with_ambiguity(text: str, ambiguity: str) -> str:
+    """A problem file with its [ambiguity] section replaced."""
+    head, rest = text.split("[ambiguity]\n", 1)
+    return head + ambiguity + "\n[output]" + rest.split("[output]", 1)[1]
+
+
+NYSTROM = 'approximation = { type = "nystrom", rank = 12, seed = 3 }\nseed = 2'
+NORM = """[ambiguity]
+type = "mmd-ball"
+radii = [0.0, 0.3]
+norm = { kernel = { type = "gaussian", gamma = 30.0 }, regularization = 0.5 }
+"""
+SUPPORT = """[ambiguity]
+type = "mmd-support"
+radii = [0.0, 0.05]
+support = [[18.5], [19.3], [20.1], [20.9], [21.7], [22.5]]
+workers = 1
+"""
+MOMENT = """[ambiguity]
+type = "moment"
+b = 0.1
+"""
+
+
+@pytest.mark.parametrize(
+    ("name", "embedding", "ambiguity"),
+    [
+        pytest.param("nystrom-norm", NYSTROM, NORM, id="nystrom-norm"),
+        pytest.param("dense-support", 'factorization = "dense"', SUPPORT, id="dense-support"),
+        pytest.param("moment", "", MOMENT, id="moment"),
+    ],
+)
+def test_sweep_gives_what_solve_gives_for_every_problem_file(
+    work, tmp_path, name, embedding, ambiguity
+):
+    """kdrc sweep takes every file kdrc solve takes, and each point is that solve's result."""
+    text = _with_ambiguity(TCL_PROBLEM.replace("EMBEDDING", embedding), ambiguity)
+    p = work / f"tcl-sweep-{name}.toml"
+    p.write_text(text)
+    cmd = ["sweep", p, "--out", tmp_path / "s", "--scheduler", "serial", "-q"]
+    ok(run(*cmd, "--regularization", "0.1,0.3"))
+    header, rows = _sweep_table(tmp_path / "s")
+    meta = json.loads((tmp_path / "s" / "metadata.json").read_text())
+    assert meta["ambiguity"] == tomllib.loads(text)["ambiguity"]["type"]
+    with np.load(tmp_path / "s" / "sweep.npz") as z:
+        values, policy, task = z["values"], z["policy_index"], z["task"]
+    for i, lam in enumerate((0.1, 0.3)):  # 0.1 is the file's own λ
+        q = p.with_name(f"{p.stem}-{i}.toml")
+        q.write_text(text.replace("regularization = 0.1\n", f"regularization = {lam}\n", 1))
+        ok(run("solve", q, "--out", tmp_path / f"r{i}", "-q"))
+        res = load_result(tmp_path / f"r{i}")
+        if "nystrom" in embedding:
+            assert res.cme.rank_ == 2 * 12  # the approximation of the file, per action block
+        if "dense" in embedding:
+            assert res.cme.rank_ is None
+        mine = task == i
+        assert mine.sum() == len(res.radii)
+        np.testing.assert_allclose(values[mine], res.values[:, 0], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(policy[mine], res.policy_index[:, 0])
+        given = {r[header.index("regularization")] for r, m in zip(rows, mine, strict=True) if m}
+        assert given == {str(lam)}

@@ -177,3 +177,103 @@ def test_input_errors(data, solved):
         kd.evaluate(solved, [[0.0, 0.0]], stage=99, scheduler="serial")
     with pytest.raises(InputError, match="reference"):
         kd.sweep(data, PROBLEM, reference=[0.5], scheduler="serial")
+
+
+# ------------------------------------------- the template embedding and ambiguity set
+
+SMALL = SafetyProblem(horizon=3, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
+
+
+@pytest.fixture(scope="module")
+def small():
+    return sample_transitions(TCL(), 200, lower=[19], upper=[22], seed=5)
+
+
+def _solved(tr, cme, ambiguity):
+    return solve(SMALL, cme.fit(tr), ambiguity, points=POINTS)
+
+
+def test_sweep_keeps_every_setting_of_the_template_embedding(small):
+    """An approximation, the factorisation, a fixed kernel, the seed and the RKHS norm all hold
+    at every point: each point is kdrc.solve's result for that embedding and set."""
+    from kdrc import Nystrom, RKHSNorm
+
+    kernel = StateActionKernel(Gaussian(60.0), Delta())
+    settings = dict(kernel=kernel, bandwidth=None, approximation=Nystrom(rank=15, seed=3))
+    template = ConditionalMeanEmbedding(**settings, regularization=0.7, seed=4)
+    ball = MMDBall((0.0, 0.3), norm=RKHSNorm(kernel=Gaussian(20.0), regularization=0.5))
+    rows = kd.sweep(
+        small,
+        SMALL,
+        embedding=template,
+        ambiguity=ball,
+        regularizations=(0.05, 0.5),
+        points=POINTS,
+        scheduler="serial",
+    )
+    assert [r["regularization"] for r in rows] == [0.05, 0.05, 0.5, 0.5]
+    assert [r["radius"] for r in rows] == [0.0, 0.3, 0.0, 0.3]
+    for i, lam in enumerate((0.05, 0.5)):
+        cme = ConditionalMeanEmbedding(**settings, regularization=lam, seed=4)
+        res = _solved(small, cme, ball)
+        for r in range(2):
+            row = rows[2 * i + r]
+            assert row["rank"] == res.cme.rank_ == 2 * 15  # r per action block
+            np.testing.assert_allclose(row["values"], res.values[r, 0], rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(row["policy_index"], res.policy_index[r, 0])
+    # the norm matters (it is not replaced by the default one)
+    plain = _solved(
+        small, ConditionalMeanEmbedding(**settings, regularization=0.05), MMDBall((0.3,))
+    )
+    assert not np.allclose(plain.values[0, 0], rows[1]["values"], rtol=0, atol=1e-6)
+    assert template.get_params()["regularization"] == 0.7  # the template is not changed
+
+
+@pytest.mark.parametrize("kind", ["mmd-support", "moment"])
+def test_sweep_solves_any_ambiguity_set(small, kind):
+    from kdrc import MMDSupport, Moment
+
+    template = ConditionalMeanEmbedding(
+        StateActionKernel(Gaussian(60.0), Delta()), bandwidth=None, factorization="dense"
+    )
+    grid = tuple((x,) for x in np.linspace(18.0, 23.0, 15))  # a small support: fast solves
+    ambiguity = (
+        MMDSupport((0.0, 0.05), support=grid, workers=1) if kind == "mmd-support" else Moment(b=0.1)
+    )
+    rows = kd.sweep(
+        small,
+        SMALL,
+        embedding=template,
+        ambiguity=ambiguity,
+        regularizations=(0.1, 1.0),
+        points=POINTS,
+        scheduler="serial",
+    )
+    R = len(ambiguity.radii)
+    assert len(rows) == 2 * R
+    for i, lam in enumerate((0.1, 1.0)):
+        cme = ConditionalMeanEmbedding(**{**template.get_params(), "regularization": lam})
+        res = _solved(small, cme, ambiguity)
+        assert res.cme.rank_ is None  # dense, as the template says
+        for r in range(R):
+            np.testing.assert_allclose(
+                rows[R * i + r]["values"], res.values[r, 0], rtol=0, atol=1e-12
+            )
+
+
+def test_sweep_radii_replace_the_sets_own_and_are_refused_where_it_has_none(small):
+    from kdrc import Moment
+
+    kw = dict(regularizations=(0.5,), gammas=(60.0,), points=POINTS, scheduler="serial")
+    own = kd.sweep(small, SMALL, ambiguity=MMDBall((0.0, 0.02)), **kw)
+    assert [r["radius"] for r in own] == [0.0, 0.02]
+    swept = kd.sweep(small, SMALL, ambiguity=MMDBall((0.0, 0.02)), radii=(0.05,), **kw)
+    assert [r["radius"] for r in swept] == [0.05]
+    with pytest.raises(InputError, match="'moment' has no radii to sweep"):
+        kd.sweep(small, SMALL, ambiguity=Moment(), radii=(0.0, 0.1), **kw)
+    with pytest.raises(InputError, match="radii must be numbers >= 0 or 'auto'"):
+        kd.sweep(small, SMALL, radii="big", **kw)
+    with pytest.raises(InputError, match="embedding must be a ConditionalMeanEmbedding"):
+        kd.sweep(small, SMALL, embedding=MMDBall(), **kw)
+    with pytest.raises(InputError, match="convention"):  # checked before any task runs
+        kd.sweep(small, SMALL, embedding=ConditionalMeanEmbedding(convention="x"), **kw)

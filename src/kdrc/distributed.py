@@ -3,9 +3,10 @@
 Two jobs run as dask tasks:
 
 * :func:`sweep` -- a parameter sweep over data sets (or data seeds) × λ × γ,
-  each configuration one task that fits the embedding once and solves every
-  radius in one pass; the result is a tidy table (a list of dicts, one row per
-  configuration and radius).
+  each configuration one task that fits a clone of a template embedding once
+  (``clone(embedding).set_params(regularization=..., ...)``) and solves every
+  radius of any ambiguity set in one pass; the result is a tidy table (a list
+  of dicts, one row per configuration and radius).
 * :func:`evaluate` -- values and policy of a solved :class:`~kdrc.control.dp.DPResult`
   at a large set of query states, one task per block of queries.  The fitted
   embedding (its Cholesky or low-rank factor, and the RKHS-norm factor of the
@@ -47,6 +48,7 @@ the last bits.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 import logging
 import os
@@ -58,12 +60,13 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from kdrc.ambiguity.sets import MMDBall, Nominal
+from kdrc.ambiguity.sets import AmbiguitySet, MMDBall, Nominal
 from kdrc.control.dp import DPResult, solve
 from kdrc.core.errors import InputError, KdrcError, ShapeError
 from kdrc.core.problems import Problem
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import as_matrix
+from kdrc.embedding.base import clone
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import Delta, Gaussian, StateActionKernel
 
@@ -209,12 +212,12 @@ def _scatter_one(client, obj: Any, broadcast: bool = True):
 
 @dataclass(frozen=True)
 class _Config:
-    """One sweep task: a data set and the embedding's hyperparameters."""
+    """One sweep task: a data set and the embedding parameters it changes."""
 
     task: int
     dataset: int
     seed: int | None
-    regularization: float | str
+    regularization: float | str | None
     gamma: float | tuple[float, ...] | None
 
 
@@ -223,12 +226,8 @@ class _SweepSpec:
     """What every sweep task shares."""
 
     problem: Problem
-    radii: tuple[float, ...]
-    kernel: StateActionKernel | None
-    convention: str
-    normalize: bool
-    bandwidth: str | None
-    selection_subsample: int
+    embedding: ConditionalMeanEmbedding  # unfitted template; each task fits a clone
+    ambiguity: AmbiguitySet
     points: np.ndarray | None
     reference: np.ndarray | None
     threads: int
@@ -245,6 +244,17 @@ def _kernel_for(template: StateActionKernel | None, gamma) -> StateActionKernel 
             f"{type(template.state).__name__}"
         )
     return replace(template, state=Gaussian(gamma))
+
+
+def _point_embedding(template: ConditionalMeanEmbedding, cfg: _Config) -> ConditionalMeanEmbedding:
+    """The template with this configuration's λ and γ (a γ fixes the bandwidth)."""
+    changes: dict[str, Any] = {}
+    if cfg.regularization is not None:
+        changes["regularization"] = cfg.regularization
+    if cfg.gamma is not None:
+        changes["kernel"] = _kernel_for(template.kernel, cfg.gamma)
+        changes["bandwidth"] = None
+    return clone(template).set_params(**changes)
 
 
 def _gamma_of(kernel) -> Any:
@@ -265,19 +275,11 @@ def _sweep_task(data: Any, spec: _SweepSpec, cfg: _Config) -> list[dict[str, Any
             raise InputError(
                 f"the data of task {cfg.task} is a {type(tr).__name__}, not kdrc.Transitions"
             )
-        cme = ConditionalMeanEmbedding(
-            kernel=_kernel_for(spec.kernel, cfg.gamma),
-            regularization=cfg.regularization,
-            convention=spec.convention,
-            bandwidth=None if cfg.gamma is not None else spec.bandwidth,
-            normalize=spec.normalize,
-            selection_subsample=spec.selection_subsample,
-        )
+        cme = _point_embedding(spec.embedding, cfg)
         t0 = time.perf_counter()
         _fit(cme, tr)
         t1 = time.perf_counter()
-        ambiguity = MMDBall(spec.radii) if any(r > 0 for r in spec.radii) else Nominal()
-        res = solve(spec.problem, cme, ambiguity, points=spec.points)
+        res = solve(spec.problem, cme, spec.ambiguity, points=spec.points)
         t2 = time.perf_counter()
     rows = []
     for r, radius in enumerate(res.radii):
@@ -286,7 +288,7 @@ def _sweep_task(data: Any, spec: _SweepSpec, cfg: _Config) -> list[dict[str, Any
             "task": cfg.task,
             "dataset": cfg.dataset,
             "seed": cfg.seed,
-            "regularization": cfg.regularization,
+            "regularization": cme.regularization,
             "gamma": list(cfg.gamma) if isinstance(cfg.gamma, tuple) else cfg.gamma,
             "radius": float(radius),
             "m": tr.m,
@@ -325,19 +327,53 @@ def _gamma_value(g):
     return tuple(float(v) for v in np.asarray(g, dtype=float).ravel())
 
 
+def _has_radii(ambiguity: Any) -> bool:
+    """Whether the set's radii are a parameter (MMDBall, MMDSupport), not fixed at 0."""
+    return dataclasses.is_dataclass(ambiguity) and any(
+        f.name == "radii" and f.init for f in dataclasses.fields(ambiguity)
+    )
+
+
+def _sweep_ambiguity(ambiguity: AmbiguitySet | None, radii) -> AmbiguitySet:
+    """The ambiguity set of every task: ``ambiguity`` with ``radii`` where it has radii."""
+    if isinstance(radii, str):
+        if radii != "auto":
+            raise InputError(f"radii must be numbers >= 0 or 'auto', got {radii!r}")
+    elif radii is not None:
+        rad = tuple(float(r) for r in np.atleast_1d(np.asarray(radii, dtype=float)))
+        if not rad or any(not np.isfinite(r) or r < 0 for r in rad):
+            raise InputError(f"radii must be finite and >= 0, got {list(rad)}")
+        radii = rad
+    if ambiguity is None:  # the MMD ball when a radius is swept, else no ambiguity
+        if radii == "auto" or (radii is not None and any(r > 0 for r in radii)):
+            return MMDBall(radii)
+        return Nominal()
+    if not callable(getattr(ambiguity, "bind", None)):
+        raise InputError(f"ambiguity must be an ambiguity set, got {type(ambiguity).__name__}")
+    if radii is None:
+        return ambiguity
+    if _has_radii(ambiguity):
+        return replace(ambiguity, radii=radii)
+    if radii == tuple(ambiguity.radii):
+        return ambiguity
+    # a real limit: the set has no radius to sweep (nominal, moment: ε = 0 always)
+    raise InputError(
+        f"the ambiguity set {getattr(ambiguity, 'name', type(ambiguity).__name__)!r} has no "
+        f"radii to sweep (its radius is {list(ambiguity.radii)}); give radii only with a set "
+        "that has them, e.g. MMDBall or MMDSupport"
+    )
+
+
 def sweep(
     data: Transitions | Sequence[Transitions] | Callable[[int], Transitions],
     problem: Problem,
     *,
-    radii: Sequence[float] = (0.0,),
-    regularizations: Sequence[float | str] = ("auto",),
+    embedding: ConditionalMeanEmbedding | None = None,
+    ambiguity: AmbiguitySet | None = None,
+    radii: Sequence[float] | str | None = None,
+    regularizations: Sequence[float | str] | None = None,
     gammas: Sequence[float | Sequence[float] | None] = (None,),
     seeds: Sequence[int] | None = None,
-    kernel: StateActionKernel | None = None,
-    convention: str = "unscaled",
-    normalize: bool = True,
-    bandwidth: str | None = "auto",
-    selection_subsample: int = 1000,
     points=None,
     reference=None,
     scheduler: Scheduler = None,
@@ -347,10 +383,15 @@ def sweep(
     """Fit and solve every configuration of a parameter grid, as dask tasks.
 
     The grid is data sets (or data seeds) × ``regularizations`` × ``gammas``;
-    each configuration is one task that fits the embedding once and solves all
-    ``radii`` in one pass (radius 0 alone: :class:`~kdrc.ambiguity.sets.Nominal`,
-    else :class:`~kdrc.ambiguity.sets.MMDBall`).  Fixed data sets are scattered to
-    the workers once; a data factory runs inside the task.
+    each configuration is one task that fits its embedding once and solves
+    every radius of the ambiguity set in one pass.  A configuration's
+    embedding is ``clone(embedding).set_params(...)`` with its λ and γ, so
+    every other setting of ``embedding`` (kernel, convention, normalisation,
+    selection, approximation, factorisation, seed) holds at every point, and
+    the ambiguity set is ``ambiguity`` itself (with ``radii`` where the set
+    has radii): each point is what :func:`kdrc.solve` gives for that
+    embedding and set.  Fixed data sets are scattered to the workers once; a
+    data factory runs inside the task.
 
     Parameters
     ----------
@@ -359,21 +400,27 @@ def sweep(
         ``data(seed) -> Transitions`` called with each of ``seeds`` (it must be
         picklable; a module-level function or a ``functools.partial`` of one).
     problem : SafetyProblem, ReachAvoidProblem or CostProblem
-    radii : sequence of float
-        Radii ε of the MMD ball, all solved in each task.
-    regularizations : sequence of float or "auto"
-        λ of the embedding, in ``convention``.
+    embedding : ConditionalMeanEmbedding, optional
+        The template (fitted or not: only its parameters are used); default
+        ``ConditionalMeanEmbedding()``.
+    ambiguity : ambiguity set, optional
+        Any set :func:`kdrc.solve` takes (its radii, norm, support, ...).  None:
+        :class:`~kdrc.ambiguity.sets.Nominal` when every radius is 0, else
+        :class:`~kdrc.ambiguity.sets.MMDBall` with its default norm.
+    radii : sequence of float or "auto", optional
+        Radii ε solved in each task, replacing the set's own; only for sets
+        with radii (MMDBall, MMDSupport; "auto": each data set calibrates its
+        own).  Default: the set's radii (radius 0 without a set).
+    regularizations : sequence of float or "auto", optional
+        λ of the embedding, in its convention; default: the template's.
     gammas : sequence of (float, sequence of float or None)
-        γ of a Gaussian state kernel (one value or one per dimension); the
-        kernel is ``kernel`` with its state kernel replaced (default: a
-        product of Gaussian(γ) and a delta action kernel) and the bandwidth is
-        not selected.  None: ``kernel`` as given (or the default) with
-        ``bandwidth`` selection.
+        γ of a Gaussian state kernel (one value or one per dimension): the
+        template's kernel with its state kernel replaced (default: a product of
+        Gaussian(γ) and a delta action kernel), and the bandwidth is not
+        selected.  None: the template's kernel and bandwidth setting.
     seeds : sequence of int, optional
         Seeds passed to a callable ``data`` (required with one, not allowed
         otherwise).
-    kernel, convention, normalize, bandwidth, selection_subsample
-        Passed to :class:`~kdrc.embedding.cme.ConditionalMeanEmbedding`.
     points : (G, d) array, optional
         Output points; the table holds the stage-0 values and policy there.
     reference : (G,) array, optional
@@ -410,16 +457,22 @@ def sweep(
         if not datasets or not all(isinstance(d, Transitions) for d in datasets):
             raise InputError("data must be Transitions, a non-empty sequence of them, or a factory")
         plan = [(i, i, None) for i in range(len(datasets))]
-    regs = _as_list(regularizations, "regularizations")
+    if embedding is None:
+        embedding = ConditionalMeanEmbedding()
+    elif not isinstance(embedding, ConditionalMeanEmbedding):
+        raise InputError(
+            f"embedding must be a ConditionalMeanEmbedding, got {type(embedding).__name__}"
+        )
+    regs: list[Any] = (
+        [None] if regularizations is None else _as_list(regularizations, "regularizations")
+    )
     for r in regs:
-        if not (r == "auto" or (not isinstance(r, str) and np.isfinite(r) and r > 0)):
+        if not (r is None or r == "auto" or (not isinstance(r, str) and np.isfinite(r) and r > 0)):
             raise InputError(f"regularizations must be numbers > 0 or 'auto', got {r!r}")
     gams = [_gamma_value(g) for g in (list(gammas) if gammas is not None else [None])]
     if not gams:
         raise InputError("gammas is empty")
-    rad = tuple(float(r) for r in np.atleast_1d(np.asarray(radii, dtype=float)))
-    if not rad or any(not np.isfinite(r) or r < 0 for r in rad):
-        raise InputError(f"radii must be finite and >= 0, got {list(rad)}")
+    amb = _sweep_ambiguity(ambiguity, radii)
     P = None
     if points is not None:
         P = as_matrix(points, "points", None)
@@ -432,12 +485,8 @@ def sweep(
             raise ShapeError(f"reference has {ref.shape[0]} values for {P.shape[0]} points")
     spec = _SweepSpec(
         problem=problem,
-        radii=rad,
-        kernel=kernel,
-        convention=convention,
-        normalize=bool(normalize),
-        bandwidth=bandwidth,
-        selection_subsample=int(selection_subsample),
+        embedding=clone(embedding),  # nothing fitted travels to the workers
+        ambiguity=amb,
         points=P,
         reference=ref,
         threads=int(threads),
@@ -446,6 +495,9 @@ def sweep(
         _Config(t, ds, seed, reg, gam)
         for t, ((ds, src, seed), reg, gam) in enumerate(itertools.product(plan, regs, gams))
     ]
+    # every point's embedding is checked here, before any task runs
+    for c in configs:
+        _point_embedding(spec.embedding, c)._validate_params()
     sources = [datasets[src] for (_, src, _), _, _ in itertools.product(plan, regs, gams)]
 
     if isinstance(scheduler, str) and scheduler == "serial":

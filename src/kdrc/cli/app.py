@@ -834,52 +834,38 @@ def _seeds(values: list[str] | None) -> list[int] | None:
     return out
 
 
-def _sweep_radii(cfg, radii: list[str] | None) -> tuple[float, ...]:
-    """The radii of the sweep: ``--radii``, else the problem file's."""
-    amb = cfg.ambiguity
-    src = str(cfg.source or "config")
-    if amb.type not in ("nominal", "mmd-ball"):
-        raise InputError(
-            f"{src}: ambiguity.type = {amb.type!r}: kdrc sweep runs the nominal and mmd-ball "
-            "sets only"
-        )
-    params = dict(amb.params)
-    if "norm" in params:
-        raise InputError(
-            f"{src}: ambiguity.norm: kdrc sweep uses the default RKHS-norm estimate "
-            "(kdrc.distributed.sweep takes no norm); remove the key to sweep this problem"
-        )
+def _sweep_ambiguity(cfg, radii: list[str] | None) -> tuple[Any, tuple[float, ...] | None]:
+    """The sweep's ambiguity set and ``--radii``: the problem file's own set (None for
+    nominal, so that ``--radii`` > 0 sweeps the MMD ball, as before), and the radii that
+    replace the set's, or None to keep them."""
+    import dataclasses
+
     given = _floats(radii, "--radii")
     if given is not None:
         bad = [r for r in given if r < 0]
         if bad:
             raise InputError(f"--radii: a radius must be >= 0, got {bad[0]:g}")
-        return tuple(given)
-    if amb.type == "nominal":
-        return (0.0,)
-    r = params.get("radii", (0.0,))
+    if cfg.ambiguity.type == "nominal":
+        return None, given
+    amb = cfg.build_ambiguity()
+    has_radii = "radii" in {f.name for f in dataclasses.fields(amb) if f.init}
+    if given is not None and not has_radii and given != tuple(amb.radii):
+        # a real limit: this set's radius is fixed at 0, there is nothing to sweep
+        raise InputError(
+            f"{cfg.source or 'config'}: ambiguity.type = {cfg.ambiguity.type!r} has no radii; "
+            "--radii needs a set with radii (mmd-ball, mmd-support)"
+        )
+    return amb, given
+
+
+def _radii_label(amb: Any, given: tuple[float, ...] | None) -> tuple[Any, str]:
+    """The radii of every sweep task (for metadata) and how many, in words."""
+    if given is not None:
+        return list(given), _radii_words(len(given))
+    r = (0.0,) if amb is None else amb.radii
     if r == "auto":
-        raise InputError(
-            f"{src}: ambiguity.radii = 'auto' is calibrated per data set; give the radii "
-            "to sweep with --radii"
-        )
-    return tuple(float(x) for x in r)
-
-
-def _check_sweepable(cfg) -> None:
-    """Refuse embedding settings that kdrc.distributed.sweep cannot honour."""
-    e = cfg.embedding
-    src = str(cfg.source or "config")
-    if e.approximation is not None:
-        raise InputError(
-            f"{src}: embedding.approximation: kdrc sweep runs the exact embedding only "
-            "(kdrc.distributed.sweep takes no approximation yet); remove the key to sweep"
-        )
-    if e.factorization != "auto":
-        raise InputError(
-            f"{src}: embedding.factorization = {e.factorization!r}: kdrc sweep uses the "
-            "default ('auto') factorisation"
-        )
+        return "auto", "the calibrated radius"
+    return list(r), _radii_words(len(r))
 
 
 def _fmt_gamma(g: Any) -> Any:
@@ -998,12 +984,14 @@ def sweep(
 ) -> None:
     """A parameter sweep of a problem file: data sets (--seeds) × λ × γ, every radius.
 
-    Each configuration is one task (kdrc.distributed.sweep) that fits the embedding once
-    and solves all radii.  Writes into OUT: sweep.csv (one row per configuration and
-    radius: the mean stage-0 value over the output points and over those in the safe
-    set, and with --system mae / max_error against the exact ground truth), sweep.npz
-    (the values and policy at every point, the points, the ground truth) and
-    metadata.json, atomically.
+    Each configuration is one task (kdrc.distributed.sweep) that fits the file's embedding
+    (every [embedding] and [kernel] setting, with the configuration's λ and γ) once and
+    solves the file's ambiguity set (with --radii, for sets that have radii) for all
+    radii: each configuration gives what kdrc solve gives for it.  Writes into OUT:
+    sweep.csv (one row per configuration and radius: the mean stage-0 value over the
+    output points and over those in the safe set, and with --system mae / max_error
+    against the exact ground truth), sweep.npz (the values and policy at every point, the
+    points, the ground truth) and metadata.json, atomically.
     """
     from kdrc.config.schema import load_config
     from kdrc.control.store import Staging, _dumps, check_output_dir
@@ -1017,8 +1005,10 @@ def sweep(
         sched = _scheduler(scheduler)
         cfg = load_config(problem)
         check_output_dir(out, force)
-        _check_sweepable(cfg)
-        rad = _sweep_radii(cfg, radii)
+        # every problem file kdrc solve takes sweeps: each point fits a clone of the file's
+        # embedding with its λ and γ, and solves the file's ambiguity set (with --radii)
+        amb, rad = _sweep_ambiguity(cfg, radii)
+        rad_list, rad_words = _radii_label(amb, rad)
         regs = _regularizations(regularization, cfg.embedding.regularization)
         gams = _gammas(gamma, cfg.state_dim)
         seed_list = _seeds(seeds)
@@ -1070,21 +1060,13 @@ def sweep(
             from kdrc.reference.groundtruth import tensor_grid
 
             P = tensor_grid(tr0.states.min(axis=0), tr0.states.max(axis=0), k)
-        kernel = cfg.build_kernel(tr0)
-        e = cfg.embedding
-        notes = []
-        if e.seed != 0:
-            notes.append(
-                f"embedding.seed = {e.seed} is not used: kdrc.distributed.sweep selects with seed 0"
-            )
+        template = cfg.build_embedding(tr0)
         stack = contextlib.ExitStack()
         with stack:
             client = None
             if sched != "serial":  # connect first: an unreachable scheduler fails fast
                 client = stack.enter_context(_connect_quietly(sched, workers, timeout))
             rep = stack.enter_context(_Reporter(quiet))
-            for note in notes:
-                rep.info(f"note: {note}")
             reference = None
             ref_info: dict[str, Any] = {"method": None}
             if sys_ is not None:
@@ -1103,20 +1085,17 @@ def sweep(
                 sched, sched
             )
             kwargs = dict(
+                embedding=template,
+                ambiguity=amb,
                 radii=rad,
                 regularizations=regs,
                 gammas=gams,
                 seeds=seed_list,
-                kernel=kernel,
-                convention=e.convention,
-                normalize=e.normalize,
-                bandwidth="auto" if e.bandwidth == "auto" else None,
-                selection_subsample=e.selection_subsample,
                 points=P,
                 reference=reference,
             )
             ts = time.perf_counter()
-            with rep.step(f"{n_cfg} configuration(s) × {_radii_words(len(rad))} ({where})"):
+            with rep.step(f"{n_cfg} configuration(s) × {rad_words} ({where})"):
                 rows = run_sweep(
                     data, prob, scheduler=client if client is not None else "serial", **kwargs
                 )
@@ -1183,13 +1162,13 @@ def sweep(
                     "ground_truth": ref_info,
                     "scheduler": sched or "LocalCluster",
                     "workers": workers if sched is None else None,
-                    "radii": list(rad),
+                    "ambiguity": cfg.ambiguity.type,
+                    "radii": rad_list,
                     "regularizations": regs,
                     "gammas": [_fmt_gamma(g) for g in gams],
                     "configurations": n_cfg,
                     "rows": len(rows),
                     "points": int(P.shape[0]),
-                    "notes": notes,
                     "sweep_seconds": round(sweep_s, 3),
                     "run_seconds": round(time.perf_counter() - t0, 3),
                 }
