@@ -333,3 +333,96 @@ def test_sklearn_clone_works_on_the_embedding():
     assert np.array_equal(
         c.expect(tr.next_states[:, 0], q, acts), cme.expect(tr.next_states[:, 0], q, acts)
     )
+
+
+# ------------------------------------------------------------------ fitted state
+
+
+def _through_json(state: dict) -> dict:
+    """What a file gives back: the arrays as arrays, everything else through JSON."""
+    import json
+
+    arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+    rest = json.loads(json.dumps({k: v for k, v in state.items() if k not in arrays}))
+    return {**rest, **arrays}
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        dict(),  # selection of λ and γ; low-rank blocks per action
+        dict(regularization=0.5, bandwidth=None, factorization="dense"),
+        dict(kernel=StateActionKernel(Gaussian(50.0), CubicSpline(), "sum"), regularization=1.0),
+        dict(regularization=0.2, normalize=False),
+        dict(approximation="nystrom"),
+        dict(approximation="random-fourier"),
+    ],
+    ids=["auto", "dense", "sum", "unnormalized", "nystrom", "rff"],
+)
+def test_fitted_state_restores_the_same_embedding_without_fitting(params, monkeypatch):
+    from kdrc import Nystrom, RandomFourier
+
+    approx = {"nystrom": Nystrom(rank=25), "random-fourier": RandomFourier(features=30)}
+    if "approximation" in params:
+        params = dict(params, approximation=approx[params["approximation"]])
+    _, tr = _tcl_data(300)
+    cme = ConditionalMeanEmbedding(**params).fit(tr)
+    state = _through_json(cme.fitted_state())
+    import kdrc.embedding.cme as cme_module
+
+    def forbidden(*a, **k):
+        raise AssertionError("restoring must not select or factorise")
+
+    for name in ("select_regularization", "factorize_kernel"):
+        monkeypatch.setattr(cme_module, name, forbidden)
+    monkeypatch.setattr(cme_module.FeatureCME, "fit", forbidden)
+    back = ConditionalMeanEmbedding.from_fitted_state(tr, state)
+    assert back.get_params() == cme.get_params()
+    for name in ("kernel_", "output_kernel_", "lambda_eff_", "regularization_", "rank_"):
+        assert getattr(back, name) == getattr(cme, name), name
+    assert back.selection_ == cme.selection_ and back.jitter_ == cme.jitter_
+    q, acts = np.linspace(19.0, 22.0, 6)[:, None], np.array([[0.0], [1.0]])
+    v = np.random.default_rng(2).random((tr.m, 3))
+    assert np.array_equal(back.expect(v, q, acts), cme.expect(v, q, acts))
+    assert np.array_equal(back.weights(q, acts), cme.weights(q, acts))
+
+
+def test_fitted_state_stores_dense_factors_only_when_asked():
+    _, tr = _tcl_data(200)
+    cme = ConditionalMeanEmbedding(regularization=0.5, bandwidth=None, factorization="dense")
+    cme.fit(tr)
+    lean, full = cme.fitted_state(), cme.fitted_state(dense_factors=True)
+    assert not any(k.endswith(".factor") for k in lean)
+    factors = [k for k in full if k.endswith(".factor")]
+    assert len(factors) == 2  # one dense block per action
+    q, acts = np.array([[20.0], [21.0]]), np.array([[0.0], [1.0]])
+    v = np.random.default_rng(0).random(tr.m)
+    for saved in (lean, full):
+        back = ConditionalMeanEmbedding.from_fitted_state(tr, _through_json(saved))
+        assert np.array_equal(back.expect(v, q, acts), cme.expect(v, q, acts))
+
+
+def test_fitted_state_bad_input():
+    _, tr = _tcl_data(100)
+    _, other = _tcl_data(100, seed=1)
+    with pytest.raises(NotFittedError):
+        ConditionalMeanEmbedding().fitted_state()
+    state = ConditionalMeanEmbedding(regularization=0.5, bandwidth=None).fit(tr).fitted_state()
+    with pytest.raises(ShapeError, match="belongs to other transitions"):
+        ConditionalMeanEmbedding.from_fitted_state(other, state)
+    with pytest.raises(InputError, match="version"):
+        ConditionalMeanEmbedding.from_fitted_state(tr, {**state, "state_version": 99})
+    with pytest.raises(InputError, match="lacks 'kernel_'"):
+        ConditionalMeanEmbedding.from_fitted_state(
+            tr, {k: v for k, v in state.items() if k != "kernel_"}
+        )
+    with pytest.raises(InputError, match="Transitions"):
+        ConditionalMeanEmbedding.from_fitted_state(tr.states, state)
+    with pytest.raises(InputError, match="1 factor"):
+        ConditionalMeanEmbedding.from_fitted_state(tr, {**state, "blocks": state["blocks"][:1]})
+    _, tr = _tcl_data(300)
+    lowrank = ConditionalMeanEmbedding(StateActionKernel(Gaussian(1.0)), 0.5, bandwidth=None)
+    state = lowrank.fit(tr).fitted_state()
+    assert lowrank.rank_ is not None
+    with pytest.raises(ShapeError, match="block 0's factor has shape"):
+        ConditionalMeanEmbedding.from_fitted_state(tr, {**state, "block0.F": np.zeros((3, 2))})

@@ -66,10 +66,13 @@ def test_round_trip_is_equal_and_usable(result, tmp_path):
     back = load_result(d)
     assert back == result and result == back
     assert results_equal(back, result)
+    # the embedding was restored, not refitted: the chosen λ and γ, and the selection itself
+    assert back.cme.get_params() == result.cme.get_params()
+    assert back.cme.selection_ == result.cme.selection_ is not None
     x = np.linspace(18.5, 22.5, 9)[:, None]
     for k in range(PROBLEM.horizon):
         np.testing.assert_array_equal(back.policy(k, x), result.policy(k, x))
-        np.testing.assert_allclose(back.value(x, k), result.value(x, k), rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(back.value(x, k), result.value(x, k))
     # plotting works on the loaded result
     _, ax = new_figure()
     assert back.plot(ax=ax) is ax
@@ -262,8 +265,8 @@ def test_reach_avoid_round_trip(transitions, tmp_path):
     "approximation",
     [kdrc.Nystrom(rank=25, landmarks="kmeans", seed=4), kdrc.RandomFourier(features=40, seed=2)],
 )
-def test_round_trip_with_an_approximation_refits_the_same_embedding(
-    transitions, tmp_path, approximation
+def test_round_trip_with_an_approximation_restores_the_same_embedding(
+    transitions, tmp_path, approximation, monkeypatch
 ):
     cme = ConditionalMeanEmbedding(regularization=0.05, approximation=approximation)
     res = solve(PROBLEM, cme.fit(transitions), MMDBall((0.0, 0.02)), points=GRID)
@@ -272,23 +275,94 @@ def test_round_trip_with_an_approximation_refits_the_same_embedding(
     meta = json.loads((d / "metadata.json").read_text())
     assert meta["embedding"]["approximation"]["type"] == approximation.type
     assert meta["embedding"]["rank"] == res.cme.rank_
+    _forbid_fitting(monkeypatch)
     back = load_result(d)
     assert back == res
     assert back.cme.approximation == approximation and back.cme.rank_ == res.cme.rank_
-    # the refitted low-rank embedding is the same one: same values and policy anywhere
+    # the restored low-rank embedding is the same one: same values and policy anywhere
     X = np.linspace(18.7, 22.3, 11)[:, None]
     np.testing.assert_array_equal(back.value(X), res.value(X))
     np.testing.assert_array_equal(back.policy(2, X, radius=0.02), res.policy(2, X, radius=0.02))
     # another approximation is another result
+    monkeypatch.undo()
     other = ConditionalMeanEmbedding(regularization=0.05).fit(transitions)
     assert solve(PROBLEM, other, MMDBall((0.0, 0.02)), points=GRID) != res
+
+
+def _forbid_fitting(monkeypatch):
+    """Make any fit or factorisation of the embedding (the RKHS norm may) fail the test."""
+    import kdrc.embedding.cme as cme_module
+
+    def forbidden(*a, **k):
+        raise AssertionError("loading must not fit the embedding")
+
+    monkeypatch.setattr(ConditionalMeanEmbedding, "fit", forbidden)
+    monkeypatch.setattr(cme_module, "factorize_kernel", forbidden)
+    monkeypatch.setattr(cme_module, "select_regularization", forbidden)
+    monkeypatch.setattr(cme_module.FeatureCME, "fit", forbidden)
+
+
+def test_loading_restores_the_embedding_without_fitting(tmp_path, monkeypatch):
+    tr = sample_transitions(TCL(), 600, lower=[19.0], upper=[22.0], seed=1)
+    cme = ConditionalMeanEmbedding(StateActionKernel(Gaussian(20.0)), 0.1, bandwidth=None)
+    res = solve(PROBLEM, cme.fit(tr), MMDBall((0.0, 0.02)), points=GRID)
+    assert res.cme.rank_ is not None  # low-rank blocks, one per action
+    d = save_result(res, tmp_path / "res", plots=False)
+    with np.load(d / "result.npz") as z:
+        stored = {k: z[k].shape for k in z.files if k.startswith("cme_state.")}
+    # the factors F (m_g x r_g) are stored
+    assert sum(shape[1] for k, shape in stored.items() if k.endswith(".F")) == res.cme.rank_
+    assert sum(shape[0] for k, shape in stored.items() if k.endswith(".F")) == tr.m
+    _forbid_fitting(monkeypatch)
+    back = load_result(d)
+    assert results_equal(back, res)
+    x = np.linspace(18.0, 23.0, 21)[:, None]
+    np.testing.assert_array_equal(back.value(x, 0), res.value(x, 0))
+    np.testing.assert_array_equal(
+        back.policy(0, x, radius_index=1), res.policy(0, x, radius_index=1)
+    )
+
+
+def test_folders_saved_without_the_embedding_state_still_load(result, tmp_path):
+    """Version 1 folders written before the fitted state was saved: the embedding is refitted."""
+    from kdrc.io.tables import file_sha256
+
+    d = save_result(result, tmp_path / "old", plots=False)
+    with np.load(d / "result.npz") as z:
+        arrays = {k: z[k] for k in z.files if not k.startswith("cme_state.")}
+    spec = json.loads(str(arrays["spec"]))
+    del spec["embedding_state"]
+    arrays["spec"] = np.asarray(json.dumps(spec))
+    with open(d / "result.npz", "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    manifest = json.loads((d / MANIFEST).read_text())
+    manifest["files"]["result.npz"] = file_sha256(d / "result.npz")
+    (d / MANIFEST).write_text(json.dumps(manifest))
+    back = load_result(d)
+    assert results_equal(back, result)
+    assert back.cme.selection_ is None  # refitted with the chosen λ and γ: no selection ran
+    x = np.linspace(18.5, 22.5, 9)[:, None]
+    np.testing.assert_allclose(back.value(x, 0), result.value(x, 0), rtol=0, atol=1e-12)
 
 
 def test_round_trip_with_dense_factorization(transitions, tmp_path):
     cme = ConditionalMeanEmbedding(regularization=0.05, factorization="dense").fit(transitions)
     res = solve(PROBLEM, cme, points=GRID)
-    back = load_result(save_result(res, tmp_path / "dense"))
+    d = save_result(res, tmp_path / "dense")
+    with np.load(d / "result.npz") as z:  # dense factors are not stored: rebuilt on loading
+        assert not any(k.endswith(".factor") for k in z.files)
+    back = load_result(d)
     assert back == res and back.cme.factorization == "dense"
+    x = np.linspace(18.5, 22.5, 9)[:, None]
+    np.testing.assert_array_equal(back.value(x, 0), res.value(x, 0))
+    # ... unless asked for: then they are read back instead of rebuilt
+    full = res.save(tmp_path / "dense-full", dense_factors=True, plots=False)
+    with np.load(full / "result.npz") as z:
+        assert sum(k.endswith(".factor") for k in z.files) == 2  # one block per action
+    again = load_result(full)
+    assert again == res
+    np.testing.assert_array_equal(again.value(x, 0), res.value(x, 0))
+    np.testing.assert_array_equal(again.policy(0, x), res.policy(0, x))
 
 
 def test_scattered_two_dimensional_points_are_plotted(tmp_path):

@@ -9,8 +9,11 @@
     where no decision is taken).
 ``result.npz``
     Every array (values, policy, points, radii, values at the data's next
-    states, the transitions) and, as JSON in the array ``spec``, the resolved
-    problem, so the file describes itself.
+    states, the transitions), the fitted embedding's arrays (``cme_state.*``,
+    see :meth:`~kdrc.embedding.cme.ConditionalMeanEmbedding.fitted_state`) and,
+    as JSON in the array ``spec``, the resolved problem and the rest of the
+    embedding's fitted state, so the file describes itself and loads without
+    fitting.
 ``problem.toml``
     The resolved problem file (defaults filled in, e.g. the λ that ``auto``
     chose); ``kdrc solve`` on it gives the same result.
@@ -61,6 +64,7 @@ from kdrc.config.schema import (
 from kdrc.core.errors import KdrcError, ResultError
 from kdrc.core.provenance import run_metadata
 from kdrc.core.transitions import Transitions
+from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.io.tables import _umask, atomic_write_text, file_sha256, table_csv, write_transitions_csv
 from kdrc.kernels.base import kernel_from_dict, kernel_to_dict
 
@@ -76,7 +80,12 @@ __all__ = [
 ]
 
 FORMAT = "kdrc-result"
+#: Version 1 throughout: the embedding's fitted state was added to version 1 folders
+#: (extra arrays and one extra ``spec`` key, which older readers ignore); a folder
+#: without it (written before) is loaded by fitting the embedding again.
 FORMAT_VERSION = 1
+#: Prefix of the embedding's fitted-state arrays in ``result.npz``.
+STATE_PREFIX = "cme_state."
 MANIFEST = "manifest.json"
 #: Names kdrc writes in a result folder (the only ones ``force`` replaces).
 OWN_FILES = (
@@ -316,6 +325,7 @@ def save_result(
     config: Config | None = None,
     metadata: Mapping[str, Any] | None = None,
     plots: bool = True,
+    dense_factors: bool = False,
 ) -> Path:
     """Write a result into ``directory`` atomically (see the module docstring).
 
@@ -335,6 +345,10 @@ def save_result(
         Extra entries for ``metadata.json`` (command line, run times, ...).
     plots : bool
         Write ``value_function.png`` and ``policy.png``.
+    dense_factors : bool
+        Also store the embedding's dense Cholesky factors, if it has any (see
+        :meth:`~kdrc.embedding.cme.ConditionalMeanEmbedding.fitted_state`): a
+        larger folder that loads faster.  Low-rank factors are always stored.
 
     Returns
     -------
@@ -380,7 +394,10 @@ def save_result(
             "next_state_names": list(resolved.data.next_state),
             "embedding": _embedding_info(result.cme),
         }
+        state = result.cme.fitted_state(dense_factors=dense_factors)
+        spec["embedding_state"] = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
         arrays = {
+            **{STATE_PREFIX + k: v for k, v in state.items() if isinstance(v, np.ndarray)},
             "values": result.values,
             "policy_index": result.policy_index,
             "points": result.points,
@@ -498,11 +515,16 @@ def read_manifest(directory: str | os.PathLike, *, check_hashes: bool = True) ->
 def read_result(directory: str | os.PathLike) -> dict[str, Any]:
     """The fields of a result saved by :func:`save_result` (``DPResult(**fields)``).
 
-    The embedding is refitted from the saved transitions and the resolved
-    problem (the kernel and λ that were used, so no selection runs again:
-    its outcome is in ``metadata["embedding"]["selection"]``), and
+    The embedding is restored from its saved fitted state
+    (:meth:`~kdrc.embedding.cme.ConditionalMeanEmbedding.from_fitted_state`):
+    nothing is selected or factorised again, except a dense factor, which is
+    not saved and is rebuilt with the saved λ and jitter.  Folders written
+    before the state was saved refit the embedding from the resolved problem
+    (the kernel and λ that were used, so no selection runs again).  Then
     :meth:`~kdrc.control.dp.DPResult.policy` and :meth:`~kdrc.control.dp.DPResult.value`
-    work at any state.
+    work at any state and give the numbers of the result that was saved.
+    The ambiguity set is bound to the embedding again (for the MMD ball, its
+    RKHS-norm factorisation).
 
     Raises
     ------
@@ -528,19 +550,16 @@ def read_result(directory: str | os.PathLike) -> dict[str, Any]:
             tuple(spec["state_names"]),
             tuple(spec["action_names"]),
         )
-        cme = cfg.build_embedding(tr).fit(tr)
-        emb = spec.get("embedding", {})
-        if "output_kernel" in emb:
-            out_k = kernel_from_dict(emb["output_kernel"])
-            if out_k != cme.output_kernel_:
-                cme.output_kernel_ = out_k
-        if "lambda_eff" in emb and not math.isclose(
-            cme.lambda_eff_, emb["lambda_eff"], rel_tol=1e-9
-        ):
-            raise ResultError(
-                f"{d}: the refitted embedding has λ_eff = {cme.lambda_eff_}, the saved one "
-                f"{emb['lambda_eff']}"
-            )
+        saved_state = spec.get("embedding_state")
+        if saved_state is not None:
+            n = len(STATE_PREFIX)
+            state = {
+                **saved_state,
+                **{k[n:]: v for k, v in arrays.items() if k.startswith(STATE_PREFIX)},
+            }
+            cme = ConditionalMeanEmbedding.from_fitted_state(tr, state)
+        else:
+            cme = _refit(cfg, tr, spec.get("embedding", {}), d)
         problem = cfg.build_problem()
         ambiguity = cfg.build_ambiguity()
         bind_spec = ambiguity
@@ -571,6 +590,21 @@ def read_result(directory: str | os.PathLike) -> dict[str, Any]:
         support_values=arrays["support_values"] if "support_values" in arrays else None,
         tiebreak_values=arrays["tiebreak_values"] if "tiebreak_values" in arrays else None,
     )
+
+
+def _refit(cfg: Config, tr: Transitions, emb: Mapping[str, Any], d: Path):
+    """The embedding of a folder saved without its fitted state, fitted again."""
+    cme = cfg.build_embedding(tr).fit(tr)
+    if "output_kernel" in emb:
+        out_k = kernel_from_dict(emb["output_kernel"])
+        if out_k != cme.output_kernel_:
+            cme.output_kernel_ = out_k
+    if "lambda_eff" in emb and not math.isclose(cme.lambda_eff_, emb["lambda_eff"], rel_tol=1e-9):
+        raise ResultError(
+            f"{d}: the refitted embedding has λ_eff = {cme.lambda_eff_}, the saved one "
+            f"{emb['lambda_eff']}"
+        )
+    return cme
 
 
 # ----------------------------------------------------------------- equality
