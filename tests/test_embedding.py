@@ -225,3 +225,204 @@ def test_rank_revealing_exact_path_matches_dense_cholesky():
     a = solve(problem, fast, MMDBall((0.0, 0.01)), points=q).values
     b = solve(problem, dense, MMDBall((0.0, 0.01)), points=q).values
     np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+# ------------------------------------------------------------ estimator contract
+
+
+def test_init_only_stores_and_fit_validates():
+    from kdrc import check_is_fitted
+
+    cme = ConditionalMeanEmbedding(regularization=-1.0, convention="scaled")  # not checked yet
+    assert set(vars(cme)) == set(cme.get_params())
+    with pytest.raises(NotFittedError, match="ConditionalMeanEmbedding is not fitted"):
+        check_is_fitted(cme)
+    _, tr = _tcl_data(60)
+    with pytest.raises(InputError, match="convention"):
+        cme.fit(tr)
+    assert set(vars(cme)) == set(cme.get_params())  # a failed fit leaves it unfitted
+    for bad, match in [
+        (dict(kernel=Gaussian(1.0)), "StateActionKernel"),
+        (dict(normalize="yes"), "normalize"),
+        (dict(selection_subsample=0), "selection_subsample"),
+        (dict(seed=1.5), "seed"),
+        (dict(approximation="nystrom"), "approximation"),
+    ]:
+        with pytest.raises(InputError, match=match):
+            ConditionalMeanEmbedding(**bad).fit(tr)
+    fitted = ConditionalMeanEmbedding(regularization=0.5, bandwidth=None)
+    assert fitted.fit(tr) is fitted
+    check_is_fitted(fitted)
+    fitted_attrs = {k for k in vars(fitted) if not k.startswith("_")} - set(fitted.get_params())
+    assert fitted_attrs and all(k.endswith("_") for k in fitted_attrs)
+    with pytest.raises(InputError, match="estimator instance"):
+        check_is_fitted(ConditionalMeanEmbedding)
+
+
+def test_get_params_set_params_round_trip():
+    from kdrc import Nystrom
+
+    k = StateActionKernel(Gaussian(20.0), CubicSpline(), "sum")
+    cme = ConditionalMeanEmbedding(k, regularization=0.3, approximation=Nystrom(rank=20))
+    params = cme.get_params()
+    assert params == cme.get_params(deep=False)  # no parameter is an estimator
+    assert list(params) == [
+        "kernel",
+        "regularization",
+        "convention",
+        "bandwidth",
+        "normalize",
+        "selection_subsample",
+        "seed",
+        "approximation",
+        "factorization",
+    ]
+    assert params["kernel"] is k and params["regularization"] == 0.3
+    other = ConditionalMeanEmbedding()
+    assert other.set_params(**params) is other
+    assert other.get_params() == params
+    assert other.set_params() is other
+    other.set_params(regularization=2.0, convention="paper")
+    assert (other.regularization, other.convention) == (2.0, "paper")
+    assert cme.regularization == 0.3  # the original is untouched
+
+
+def test_set_params_with_a_bad_name_fails():
+    cme = ConditionalMeanEmbedding()
+    with pytest.raises(InputError, match=r"no parameter 'gamma'; valid parameters: kernel, regul"):
+        cme.set_params(regularization=1.0, gamma=3.0)
+    with pytest.raises(InputError, match="'kernel' is not an estimator"):
+        cme.set_params(kernel__state=Gaussian(1.0))
+
+
+def test_clone_is_unfitted_with_equal_params_and_refits_identically():
+    from kdrc import check_is_fitted, clone
+
+    _, tr = _tcl_data(300)
+    k = StateActionKernel(Gaussian(20.0), Delta())
+    cme = ConditionalMeanEmbedding(k, regularization="auto", bandwidth="auto").fit(tr)
+    c = clone(cme)
+    assert type(c) is ConditionalMeanEmbedding and c is not cme
+    assert c.get_params() == cme.get_params()
+    assert c.kernel is k  # a frozen kernel spec is shared, not copied
+    with pytest.raises(NotFittedError):
+        check_is_fitted(c)
+    assert set(vars(c)) == set(c.get_params())
+    c.fit(tr)
+    q, acts = np.array([[19.5], [20.7], [21.9]]), np.array([[0.0], [1.0]])
+    v = np.random.default_rng(0).random((tr.m, 2))
+    assert np.array_equal(c.expect(v, q, acts), cme.expect(v, q, acts))
+    assert np.array_equal(c.weights(q, acts), cme.weights(q, acts))
+    assert c.kernel_ == cme.kernel_ and c.lambda_eff_ == cme.lambda_eff_
+    with pytest.raises(InputError, match="clone expects an estimator"):
+        clone(k)
+
+
+def test_sklearn_clone_works_on_the_embedding():
+    base = pytest.importorskip("sklearn.base")
+    from kdrc import check_is_fitted
+
+    _, tr = _tcl_data(120)
+    cme = ConditionalMeanEmbedding(regularization=0.5, bandwidth=None).fit(tr)
+    c = base.clone(cme)
+    assert type(c) is ConditionalMeanEmbedding and c.get_params() == cme.get_params()
+    with pytest.raises(NotFittedError):
+        check_is_fitted(c)
+    c.fit(tr)
+    q, acts = np.array([[20.0]]), np.array([[0.0], [1.0]])
+    assert np.array_equal(
+        c.expect(tr.next_states[:, 0], q, acts), cme.expect(tr.next_states[:, 0], q, acts)
+    )
+
+
+# ------------------------------------------------------------------ fitted state
+
+
+def _through_json(state: dict) -> dict:
+    """What a file gives back: the arrays as arrays, everything else through JSON."""
+    import json
+
+    arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+    rest = json.loads(json.dumps({k: v for k, v in state.items() if k not in arrays}))
+    return {**rest, **arrays}
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        dict(),  # selection of λ and γ; low-rank blocks per action
+        dict(regularization=0.5, bandwidth=None, factorization="dense"),
+        dict(kernel=StateActionKernel(Gaussian(50.0), CubicSpline(), "sum"), regularization=1.0),
+        dict(regularization=0.2, normalize=False),
+        dict(approximation="nystrom"),
+        dict(approximation="random-fourier"),
+    ],
+    ids=["auto", "dense", "sum", "unnormalized", "nystrom", "rff"],
+)
+def test_fitted_state_restores_the_same_embedding_without_fitting(params, monkeypatch):
+    from kdrc import Nystrom, RandomFourier
+
+    approx = {"nystrom": Nystrom(rank=25), "random-fourier": RandomFourier(features=30)}
+    if "approximation" in params:
+        params = dict(params, approximation=approx[params["approximation"]])
+    _, tr = _tcl_data(300)
+    cme = ConditionalMeanEmbedding(**params).fit(tr)
+    state = _through_json(cme.fitted_state())
+    import kdrc.embedding.cme as cme_module
+
+    def forbidden(*a, **k):
+        raise AssertionError("restoring must not select or factorise")
+
+    for name in ("select_regularization", "factorize_kernel"):
+        monkeypatch.setattr(cme_module, name, forbidden)
+    monkeypatch.setattr(cme_module.FeatureCME, "fit", forbidden)
+    back = ConditionalMeanEmbedding.from_fitted_state(tr, state)
+    assert back.get_params() == cme.get_params()
+    for name in ("kernel_", "output_kernel_", "lambda_eff_", "regularization_", "rank_"):
+        assert getattr(back, name) == getattr(cme, name), name
+    assert back.selection_ == cme.selection_ and back.jitter_ == cme.jitter_
+    q, acts = np.linspace(19.0, 22.0, 6)[:, None], np.array([[0.0], [1.0]])
+    v = np.random.default_rng(2).random((tr.m, 3))
+    assert np.array_equal(back.expect(v, q, acts), cme.expect(v, q, acts))
+    assert np.array_equal(back.weights(q, acts), cme.weights(q, acts))
+
+
+def test_fitted_state_stores_dense_factors_only_when_asked():
+    _, tr = _tcl_data(200)
+    cme = ConditionalMeanEmbedding(regularization=0.5, bandwidth=None, factorization="dense")
+    cme.fit(tr)
+    lean, full = cme.fitted_state(), cme.fitted_state(dense_factors=True)
+    assert not any(k.endswith(".factor") for k in lean)
+    factors = [k for k in full if k.endswith(".factor")]
+    assert len(factors) == 2  # one dense block per action
+    q, acts = np.array([[20.0], [21.0]]), np.array([[0.0], [1.0]])
+    v = np.random.default_rng(0).random(tr.m)
+    for saved in (lean, full):
+        back = ConditionalMeanEmbedding.from_fitted_state(tr, _through_json(saved))
+        assert np.array_equal(back.expect(v, q, acts), cme.expect(v, q, acts))
+
+
+def test_fitted_state_bad_input():
+    _, tr = _tcl_data(100)
+    _, other = _tcl_data(100, seed=1)
+    with pytest.raises(NotFittedError):
+        ConditionalMeanEmbedding().fitted_state()
+    state = ConditionalMeanEmbedding(regularization=0.5, bandwidth=None).fit(tr).fitted_state()
+    with pytest.raises(ShapeError, match="belongs to other transitions"):
+        ConditionalMeanEmbedding.from_fitted_state(other, state)
+    with pytest.raises(InputError, match="version"):
+        ConditionalMeanEmbedding.from_fitted_state(tr, {**state, "state_version": 99})
+    with pytest.raises(InputError, match="lacks 'kernel_'"):
+        ConditionalMeanEmbedding.from_fitted_state(
+            tr, {k: v for k, v in state.items() if k != "kernel_"}
+        )
+    with pytest.raises(InputError, match="Transitions"):
+        ConditionalMeanEmbedding.from_fitted_state(tr.states, state)
+    with pytest.raises(InputError, match="1 factor"):
+        ConditionalMeanEmbedding.from_fitted_state(tr, {**state, "blocks": state["blocks"][:1]})
+    _, tr = _tcl_data(300)
+    lowrank = ConditionalMeanEmbedding(StateActionKernel(Gaussian(1.0)), 0.5, bandwidth=None)
+    state = lowrank.fit(tr).fitted_state()
+    assert lowrank.rank_ is not None
+    with pytest.raises(ShapeError, match="block 0's factor has shape"):
+        ConditionalMeanEmbedding.from_fitted_state(tr, {**state, "block0.F": np.zeros((3, 2))})

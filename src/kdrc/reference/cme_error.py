@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from kdrc.core.errors import InputError
-from kdrc.core.validation import as_matrix
+from kdrc.core.validation import as_matrix, check_is_fitted
 from kdrc.reference._axes import _marginals, _means
 
 
@@ -43,7 +43,7 @@ def embedding_error(cme, system, states, actions, *, block: int = 2048) -> np.nd
     """
     from kdrc.kernels.base import Gaussian
 
-    cme._check_fitted()
+    check_is_fitted(cme)
     kernel = cme.output_kernel_
     if not isinstance(kernel, Gaussian):
         raise InputError(
