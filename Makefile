@@ -4,6 +4,8 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.kdrc-installed
 DEMO_OUT ?= demo-output
+# pytest-xdist processes for make test (this project's machines have 2 cores)
+TEST_WORKERS ?= 2
 
 .PHONY: demo test lint bench clean venv install-check
 
@@ -21,7 +23,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 # The wheel in a fresh venv without extras, and the command line run as a user would.
 install-check:
