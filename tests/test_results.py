@@ -121,6 +121,25 @@ def test_unequal_results(result, transitions):
     assert other2 != result
 
 
+def test_equality_compares_the_specifications_not_only_the_arrays(result):
+    """Same arrays, another problem, set or embedding setting: another result. Equality
+    reads the specifications themselves (no round trip through a problem file)."""
+    from dataclasses import replace
+
+    assert replace(result, metadata={}) == result  # metadata is not compared
+    other_set = replace(PROBLEM, safe_set=Box((19.0,), (22.5,)))
+    assert replace(result, problem=other_set) != result
+    assert replace(result, ambiguity=MMDBall((0.0, 0.02), confidence=0.9)) != result
+    custom = SafetyProblem(
+        horizon=6,
+        actions=[[0.0], [1.0]],
+        safe_set=kdrc.Predicate(lambda x: (x[:, 0] >= 19) & (x[:, 0] <= 22), 1),
+    )
+    # a Python predicate only equals itself, and custom problems still compare
+    assert replace(result, problem=custom) == replace(result, problem=custom)
+    assert replace(result, problem=custom) != result
+
+
 def test_refuses_non_empty_folder_and_keeps_user_files(result, tmp_path):
     d = tmp_path / "r"
     d.mkdir()

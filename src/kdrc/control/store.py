@@ -672,44 +672,55 @@ def _typed_fields(arrays: Mapping[str, np.ndarray], metadata: Mapping[str, Any])
 # ----------------------------------------------------------------- equality
 
 
-def _close(a: Any, b: Any) -> bool:
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
-    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
-        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
-    if isinstance(a, float) or isinstance(b, float):
-        try:
-            return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
-        except (TypeError, ValueError):
+def _same(a: Any, b: Any) -> bool:
+    """Specifications equal field by field: dataclasses recursively, arrays by value,
+    floats exactly (specs round-trip through files exactly), anything else by ``==``
+    (a Python callable only equals itself)."""
+    if a is b:
+        return True
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        if type(a) is not type(b):
             return False
-    return a == b
-
-
-def _description(result) -> dict | None:
+        return all(
+            _same(getattr(a, f.name), getattr(b, f.name))
+            for f in dataclasses.fields(a)
+            if f.compare
+        )
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        x, y = np.asarray(a), np.asarray(b)
+        return x.shape == y.shape and bool(np.array_equal(x, y))
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
     try:
-        d = config_to_dict(config_from_result(result))
-    except ResultError:
-        return None
-    d.pop("data", None)
-    return d
+        return bool(a == b)
+    except (TypeError, ValueError):
+        return False
+
+
+#: The arrays of a result, compared by value.
+_ARRAYS = ("values", "policy_index", "points", "sample_values", "support_values", "tiebreak_values")
+#: The embedding's settings that change its numbers once its kernel and λ are known.
+_EMBEDDING = ("convention", "normalize", "approximation", "factorization")
 
 
 def results_equal(a, b) -> bool:
     """Whether two results describe the same solved problem.
 
-    Equal when the arrays (values, policy, points, radii, values at the
-    data's next states, transitions) are identical and the resolved problem,
-    ambiguity set and embedding (kernel, λ up to rounding, convention) agree.
+    Equal when the arrays (values, policy, points, radii, values at the data's
+    next states and on a set's own support, the tie-break values, the transitions
+    and their names) are identical, the value bounds are identical, the problem
+    and the ambiguity set are the same specifications (an ``"auto"`` norm kernel
+    resolved to the embedding's output kernel), and the embeddings agree: the
+    fitted kernel, output kernel and λ_eff (to 1e-12) and the settings that act
+    after them (convention, normalisation, approximation, factorisation).
     Metadata (times, command lines) are ignored.
     """
     if a is b:
         return True
     if tuple(a.radii) != tuple(b.radii):
         return False
-    for name in ("values", "policy_index", "points", "sample_values"):
-        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
-        if x.shape != y.shape or not np.array_equal(x, y):
-            return False
+    if not all(_same(getattr(a, n), getattr(b, n)) for n in _ARRAYS):
+        return False
     ta, tb = a.cme.transitions_, b.cme.transitions_
     if ta is not tb:
         for name in ("states", "actions", "next_states"):
@@ -717,12 +728,14 @@ def results_equal(a, b) -> bool:
                 return False
         if ta.state_names != tb.state_names or ta.action_names != tb.action_names:
             return False
-    da, db = _description(a), _description(b)
-    if da is None or db is None:  # custom problem: only the same objects compare equal
-        return (
-            a.problem is b.problem
-            and resolved_ambiguity(a.ambiguity, a.cme) == resolved_ambiguity(b.ambiguity, b.cme)
-            and a.cme.kernel_ == b.cme.kernel_
-            and math.isclose(a.cme.lambda_eff_, b.cme.lambda_eff_, rel_tol=1e-12)
-        )
-    return _close(da, db) and math.isclose(a.cme.lambda_eff_, b.cme.lambda_eff_, rel_tol=1e-12)
+    if not (_same(a.bounds, b.bounds) and _same(a.problem, b.problem)):
+        return False
+    if not _same(resolved_ambiguity(a.ambiguity, a.cme), resolved_ambiguity(b.ambiguity, b.cme)):
+        return False
+    ca, cb = a.cme, b.cme
+    return (
+        _same(ca.kernel_, cb.kernel_)
+        and _same(ca.output_kernel_, cb.output_kernel_)
+        and math.isclose(ca.lambda_eff_, cb.lambda_eff_, rel_tol=1e-12)
+        and all(_same(getattr(ca, n), getattr(cb, n)) for n in _EMBEDDING)
+    )
