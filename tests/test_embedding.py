@@ -18,7 +18,8 @@ from kdrc import (
     sample_transitions,
 )
 from kdrc.core.errors import InputError, NotFittedError, ShapeError
-from kdrc.embedding.cme import _pair_gram, loo_scores, select_regularization
+from kdrc.embedding.gram import _pair_gram
+from kdrc.embedding.selection import loo_scores, select_regularization
 
 
 @settings(max_examples=30, deadline=None)

@@ -55,7 +55,8 @@ _EXPORTS: dict[str, str] = {
         "kdrc.kernels.base",
     ),
     **dict.fromkeys(("Nystrom", "RandomFourier"), "kdrc.kernels.features"),
-    **dict.fromkeys(("ConditionalMeanEmbedding", "mean_embedding", "mmd"), "kdrc.embedding.cme"),
+    "ConditionalMeanEmbedding": "kdrc.embedding.cme",
+    **dict.fromkeys(("mean_embedding", "mmd"), "kdrc.embedding.mmd"),
     "RKHSNorm": "kdrc.embedding.rkhs",
     "clone": "kdrc.embedding.base",
     "check_is_fitted": "kdrc.core.validation",
@@ -202,7 +203,8 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from kdrc.core.transitions import Transitions
     from kdrc.core.validation import check_is_fitted
     from kdrc.embedding.base import clone
-    from kdrc.embedding.cme import ConditionalMeanEmbedding, mean_embedding, mmd
+    from kdrc.embedding.cme import ConditionalMeanEmbedding
+    from kdrc.embedding.mmd import mean_embedding, mmd
     from kdrc.embedding.rkhs import RKHSNorm
     from kdrc.io.tables import read_transitions, write_transitions_csv
     from kdrc.kernels.base import (

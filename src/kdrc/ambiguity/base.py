@@ -26,7 +26,8 @@ import numpy as np
 from kdrc.ambiguity.calibration import RadiusCalibration, bootstrap_radius, check_confidence
 from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.validation import nonnegative
-from kdrc.embedding.cme import ConditionalMeanEmbedding, QueryGram
+from kdrc.embedding.cme import ConditionalMeanEmbedding
+from kdrc.embedding.gram import QueryGram
 
 __all__ = [
     "AMBIGUITY_SETS",

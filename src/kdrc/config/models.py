@@ -47,8 +47,9 @@ from kdrc.config.specs import (
 from kdrc.core.errors import ConfigError, KdrcError
 from kdrc.core.problems import Box, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
 from kdrc.core.transitions import Transitions
-from kdrc.embedding.cme import ConditionalMeanEmbedding, default_state_kernel
+from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.embedding.rkhs import RKHSNorm
+from kdrc.embedding.selection import default_state_kernel
 from kdrc.kernels.base import KERNELS, StateActionKernel, kernel_from_dict
 from kdrc.kernels.features import Nystrom, RandomFourier
 

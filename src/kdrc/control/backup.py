@@ -18,7 +18,8 @@ import numpy as np
 from kdrc.ambiguity.base import BoundAmbiguity
 from kdrc.ambiguity.nominal import Nominal
 from kdrc.core.problems import Problem, StageTerms
-from kdrc.embedding.cme import ConditionalMeanEmbedding, QueryGram
+from kdrc.embedding.cme import ConditionalMeanEmbedding
+from kdrc.embedding.gram import QueryGram
 
 __all__ = ["Backup", "bellman_step", "other_side"]
 

@@ -2,7 +2,9 @@
 
 from kdrc.core.validation import check_is_fitted
 from kdrc.embedding.base import BaseEstimator, clone
-from kdrc.embedding.cme import ConditionalMeanEmbedding, QueryGram, mean_embedding, mmd
+from kdrc.embedding.cme import ConditionalMeanEmbedding
+from kdrc.embedding.gram import QueryGram
+from kdrc.embedding.mmd import mean_embedding, mmd
 from kdrc.embedding.rkhs import RKHSNorm
 
 __all__ = [

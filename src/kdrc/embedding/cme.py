@@ -1,4 +1,4 @@
-"""Kernel mean embeddings, MMD, and the conditional mean embedding (CME) estimator.
+"""The conditional mean embedding (CME) estimator.
 
 The CME of a transition law learned from m transitions ``(x_i, a_i, x_i^+)``
 gives, at a query ``y = (x, a)``, weights
@@ -10,41 +10,59 @@ regulariser are offered and must be named: ``"paper"`` (Theorem 2 of the
 paper, ``lambda_eff = m lambda``) and ``"unscaled"`` (the paper's experiment,
 ``lambda_eff = lambda``).  The Gram matrix is factorised once (Cholesky) and
 the factor is reused for every query, stage and radius.
+
+Beside it: :mod:`kdrc.embedding.mmd` (mean embeddings, MMD),
+:mod:`kdrc.embedding.gram` (Gram matrices, factors, the query Gram),
+:mod:`kdrc.embedding.selection` (leave-one-out choice of λ and bandwidth) and
+:mod:`kdrc.embedding.fitted_state` (the saved state's plain forms).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import itertools
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
 
-from kdrc.core.errors import InputError, NumericalError, ShapeError
+from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import as_matrix, check_is_fitted, positive
 from kdrc.embedding.base import BaseEstimator
+from kdrc.embedding.fitted_state import (
+    STATE_VERSION,
+    _array,
+    _pair_kernel_from_dict,
+    _pair_kernel_to_dict,
+    _params_from_plain,
+    _params_to_plain,
+    _rows,
+    _selection_from_dict,
+    _selection_to_dict,
+    _transitions_digest,
+)
+from kdrc.embedding.gram import (
+    BlockCholesky,
+    QueryGram,
+    _dense_block,
+    _pair_gram,
+    action_groups,
+    state_gram,
+)
+from kdrc.embedding.selection import (
+    DEFAULT_LAMBDAS_PAPER,
+    bandwidth_candidates,
+    default_state_kernel,
+    select_regularization,
+)
 from kdrc.kernels.base import (
     DEFAULT_BLOCK_BYTES,
-    Delta,
-    Gaussian,
-    Kernel,
     StateActionKernel,
     kernel_from_dict,
     kernel_to_dict,
-    row_blocks,
 )
-from kdrc.kernels.features import (
-    Approximation,
-    FeatureCME,
-    FeatureMap,
-    Nystrom,
-    RandomFourier,
-    approximation_from_dict,
-)
+from kdrc.kernels.features import Approximation, FeatureCME, FeatureMap, Nystrom, RandomFourier
 from kdrc.kernels.lowrank import (
     DEFAULT_MAX_RANK_FRACTION,
     DenseSolver,
@@ -54,255 +72,6 @@ from kdrc.kernels.lowrank import (
 )
 
 Convention = Literal["unscaled", "paper"]
-
-
-# --------------------------------------------------------------------------- MMD
-
-
-def mean_embedding(kernel: Kernel, samples, points) -> np.ndarray:
-    """Empirical kernel mean embedding of ``samples`` evaluated at ``points``.
-
-    Returns ``mu(z) = (1/n) sum_i k(x_i, z)`` for each row ``z`` of ``points``.
-    """
-    S = as_matrix(samples, "samples", kernel.dim)
-    P = as_matrix(points, "points", S.shape[1])
-    if S.shape[0] == 0:
-        raise ShapeError("samples is empty")
-    return kernel.matrix(P, S).mean(axis=1)
-
-
-def mmd(kernel: Kernel, X, Y, *, unbiased: bool = False) -> float:
-    """Maximum mean discrepancy between the sample sets ``X`` and ``Y``.
-
-    Parameters
-    ----------
-    kernel : Kernel
-    X : (n, d) array
-    Y : (m, d) array
-    unbiased : bool
-        If False (default), the biased (V-statistic) estimate, which is the
-        RKHS distance between the two empirical embeddings: always >= 0 and 0
-        for identical samples.  If True, the unbiased U-statistic estimate of
-        MMD^2 (which can be negative) is computed and its signed square root
-        ``sign(u) sqrt(|u|)`` is returned.
-
-    Returns
-    -------
-    float
-    """
-    X = as_matrix(X, "X", kernel.dim)
-    Y = as_matrix(Y, "Y", X.shape[1])
-    n, m = X.shape[0], Y.shape[0]
-    Kxx, Kyy, Kxy = kernel.matrix(X, X), kernel.matrix(Y, Y), kernel.matrix(X, Y)
-    if unbiased:
-        if n < 2 or m < 2:
-            raise ShapeError("the unbiased MMD needs at least 2 samples in each set")
-        sxx = (Kxx.sum() - np.trace(Kxx)) / (n * (n - 1))
-        syy = (Kyy.sum() - np.trace(Kyy)) / (m * (m - 1))
-        u = sxx + syy - 2.0 * Kxy.mean()
-        return float(np.sign(u) * np.sqrt(abs(u)))
-    sq = Kxx.mean() + Kyy.mean() - 2.0 * Kxy.mean()
-    return float(np.sqrt(max(sq, 0.0)))
-
-
-# ------------------------------------------------------------------- factorising
-
-
-def action_groups(kernel: StateActionKernel, A: np.ndarray) -> list[np.ndarray] | None:
-    """Index groups on which ``K_Y`` is block diagonal, or None.
-
-    With ``combine="product"`` and a delta action kernel, ``K_Y`` is block
-    diagonal over the distinct actions: each block is factorised on its own
-    (M blocks of size m/M cost about M² times less than one of size m).
-    """
-    if kernel.combine == "product" and isinstance(kernel.action, Delta):
-        _, inv = np.unique(A, axis=0, return_inverse=True)
-        inv = np.asarray(inv).reshape(-1)
-        if inv.max() > 0:
-            return [np.flatnonzero(inv == g) for g in range(int(inv.max()) + 1)]
-    return None
-
-
-@dataclass(frozen=True, eq=False)
-class BlockCholesky:
-    """Cholesky factors of a (possibly block-diagonal) ``K + λ I``."""
-
-    groups: tuple[slice, ...] | None
-    factors: tuple[LowRankSolver | DenseSolver, ...]
-
-    @property
-    def jitter(self) -> float:
-        return max(f.jitter for f in self.factors)
-
-    def solve(self, B: np.ndarray) -> np.ndarray:
-        if self.groups is None:
-            return self.factors[0].solve(B)
-        out = np.empty(np.shape(B))
-        for g, f in zip(self.groups, self.factors, strict=True):
-            out[g] = f.solve(B[g])
-        return out
-
-
-def _pair_gram(kernel: StateActionKernel, X, A, max_bytes: int = DEFAULT_BLOCK_BYTES) -> np.ndarray:
-    """Gram matrix of state-action pairs, built in row blocks into one array."""
-    m = X.shape[0]
-    out = np.empty((m, m))
-    for sl in row_blocks(m, m, max_bytes):
-        out[sl] = kernel.combine_blocks(
-            kernel.state.matrix(X[sl], X), kernel.action.matrix(A[sl], A)
-        )
-    return out
-
-
-def state_gram(kernel: Kernel, Q, X, max_bytes: int = DEFAULT_BLOCK_BYTES) -> np.ndarray:
-    """Gram matrix ``K(Q, X)`` built in row blocks (bounded temporaries)."""
-    out = np.empty((Q.shape[0], X.shape[0]))
-    for sl in row_blocks(Q.shape[0], X.shape[0], max_bytes):
-        out[sl] = kernel.matrix(Q[sl], X)
-    return out
-
-
-# ------------------------------------------------------------------ LOO selection
-
-
-@dataclass(frozen=True)
-class Selection:
-    """Outcome of the leave-one-out selection of the regulariser (and bandwidth).
-
-    ``scores[g, l]`` is the LOO error for ``candidates[g]`` (the given state
-    kernel when there are no candidates) and ``lambdas_paper[l]`` (λ in the
-    scale-free ``"paper"`` convention).
-    """
-
-    candidates: tuple
-    lambdas_paper: tuple[float, ...]
-    scores: tuple[tuple[float, ...], ...]
-    state_kernel: Kernel | None
-    lambda_paper: float
-    subsample: int
-
-
-def _test_functions(Xn: np.ndarray, n_functions: int, rng: np.random.Generator) -> np.ndarray:
-    """Values at the next states of a fixed bank of test functions: indicators
-    ``1{x <= z_l}`` (componentwise) at reference points ``z_l`` (sample quantiles
-    in 1-D, random next states otherwise), i.e. the conditional CDF."""
-    if Xn.shape[1] == 1:
-        levels = (np.arange(n_functions) + 0.5) / n_functions
-        Z = np.quantile(Xn[:, 0], levels)[:, None]
-    else:
-        Z = Xn[rng.choice(Xn.shape[0], size=min(n_functions, Xn.shape[0]), replace=False)]
-    return np.all(Xn[:, None, :] <= Z[None, :, :], axis=2).astype(float)
-
-
-def loo_scores(K: np.ndarray, G: np.ndarray, lambdas_eff: np.ndarray) -> np.ndarray:
-    """Closed-form leave-one-out errors of kernel ridge regression for many λ.
-
-    For the hat matrix ``H = K (K + λI)^{-1}``, the LOO residual of row i is
-    ``((I - H) G)_i / (1 - H_ii)``.  One eigendecomposition of ``K`` serves all λ.
-
-    Returns
-    -------
-    (n, L) array
-        For each row and λ, the squared LOO residual summed over the columns of ``G``.
-    """
-    s, U = np.linalg.eigh(K)
-    s = np.maximum(s, 0.0)
-    UtG = U.T @ G
-    U2 = U * U
-    out = np.empty((K.shape[0], len(lambdas_eff)))
-    for i, lam in enumerate(lambdas_eff):
-        shrink = lam / (s + lam)
-        resid = U @ (shrink[:, None] * UtG)
-        one_minus_h = U2 @ shrink
-        out[:, i] = np.sum(resid**2, axis=1) / np.maximum(one_minus_h, 1e-12) ** 2
-    return out
-
-
-DEFAULT_LAMBDAS_PAPER = tuple(np.logspace(-7, 0, 22).tolist())
-DEFAULT_LENGTH_FACTORS = (0.01, 0.02, 0.04, 0.08, 0.16, 0.32)
-
-
-def select_regularization(
-    transitions: Transitions,
-    kernel: StateActionKernel,
-    *,
-    lambdas_paper=DEFAULT_LAMBDAS_PAPER,
-    candidates: Sequence[Kernel] | None = None,
-    subsample: int = 1000,
-    n_functions: int = 32,
-    seed: int = 0,
-) -> Selection:
-    """Choose λ (and optionally the state kernel's γ) by closed-form LOO error.
-
-    The error is the leave-one-out error of the embedding measured on a fixed
-    bank of test functions (indicators ``1{x <= z}`` of the next state: the
-    conditional CDF), which keeps scores comparable across γ.  It is computed
-    on a random subsample of at most ``subsample`` transitions, with λ in the
-    scale-free ``"paper"`` convention (``λ_eff = n λ``), so that the chosen λ
-    transfers to the full data set as ``λ_eff = m λ``.
-
-    Parameters
-    ----------
-    candidates : sequence of Kernel, optional
-        Candidate state kernels (e.g. from :func:`bandwidth_candidates`);
-        None keeps the kernel's own.
-    """
-    rng = np.random.default_rng(seed)
-    m = transitions.m
-    n = min(m, subsample)
-    idx = np.sort(rng.choice(m, size=n, replace=False)) if n < m else np.arange(m)
-    X, A, Xn = transitions.states[idx], transitions.actions[idx], transitions.next_states[idx]
-    G = _test_functions(Xn, n_functions, rng)
-    lams = np.asarray(lambdas_paper, dtype=float)
-    cand: list[Kernel | None] = [None] if candidates is None else list(candidates)
-    groups = action_groups(kernel, A) or [np.arange(n)]
-    scores = []
-    for g in cand:
-        k = kernel if g is None else replace(kernel, state=g)
-        per_row = [loo_scores(_pair_gram(k, X[ix], A[ix]), G[ix], n * lams) for ix in groups]
-        scores.append(np.concatenate(per_row).mean(axis=0) / G.shape[1])
-    S = np.asarray(scores)
-    gi, li = np.unravel_index(int(np.argmin(S)), S.shape)
-    return Selection(
-        candidates=tuple(c for c in cand if c is not None),
-        lambdas_paper=tuple(lams.tolist()),
-        scores=tuple(map(tuple, S.tolist())),
-        state_kernel=cand[gi],
-        lambda_paper=float(lams[li]),
-        subsample=n,
-    )
-
-
-# --------------------------------------------------------------------------- CME
-
-
-def bandwidth_candidates(state_kernel: Kernel, states: np.ndarray) -> list[Kernel] | None:
-    """Copies of ``state_kernel`` with length scales ``DEFAULT_LENGTH_FACTORS`` × std.
-
-    None if the kernel has no bandwidth parameter.
-    """
-    sd = np.std(states, axis=0)
-    sd = np.where(sd > 0, sd, 1.0)
-    out: list[Kernel] = []
-    for f in DEFAULT_LENGTH_FACTORS:
-        ls = f * sd
-        if isinstance(state_kernel, Gaussian):
-            out.append(Gaussian.from_length_scale(float(ls[0]) if ls.size == 1 else tuple(ls)))
-        elif hasattr(state_kernel, "length_scale"):
-            value = float(ls[0]) if ls.size == 1 else tuple(ls.tolist())
-            out.append(replace(state_kernel, length_scale=value))
-        else:
-            return None
-    return out
-
-
-def default_state_kernel(next_states: np.ndarray) -> Gaussian:
-    """Gaussian kernel with length scale 0.1 × the per-dimension std of the next states."""
-    sd = np.std(next_states, axis=0)
-    sd = np.where(sd > 0, sd, 1.0)
-    return Gaussian.from_length_scale(
-        tuple((0.1 * sd).tolist()) if sd.size > 1 else float(0.1 * sd[0])
-    )
 
 
 @dataclass(eq=False)
@@ -931,137 +700,6 @@ class ConditionalMeanEmbedding(BaseEstimator):
             out[..., self.order_] = B
             B = out
         return B
-
-
-# ---------------------------------------------------------------- fitted state
-
-#: Version of the dictionary :meth:`ConditionalMeanEmbedding.fitted_state` returns.
-STATE_VERSION = 1
-
-
-def _array(x: Any) -> np.ndarray | None:
-    return None if x is None else np.asarray(x)
-
-
-def _rows(x: Any, rows: int, what: str) -> np.ndarray:
-    """``x`` as a 2-D array with ``rows`` rows, else :class:`ShapeError` naming ``what``."""
-    a = np.asarray(x)
-    if a.ndim != 2 or a.shape[0] != rows:
-        raise ShapeError(f"the fitted state's {what} has shape {a.shape}, expected {rows} rows")
-    return a
-
-
-def _transitions_digest(tr: Transitions) -> str:
-    """SHA-256 of the transition arrays (their shapes and float64 values)."""
-    h = hashlib.sha256()
-    for arr in (tr.states, tr.actions, tr.next_states):
-        a = np.ascontiguousarray(arr, dtype=np.float64)
-        h.update(repr(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def _pair_kernel_to_dict(kernel: StateActionKernel) -> dict:
-    return {
-        "state": kernel_to_dict(kernel.state),
-        "action": kernel_to_dict(kernel.action),
-        "combine": kernel.combine,
-    }
-
-
-def _pair_kernel_from_dict(d: Mapping) -> StateActionKernel:
-    return StateActionKernel(
-        kernel_from_dict(d["state"]), kernel_from_dict(d["action"]), d["combine"]
-    )
-
-
-def _params_to_plain(params: Mapping[str, Any]) -> dict:
-    out = dict(params)
-    if out["kernel"] is not None:
-        out["kernel"] = _pair_kernel_to_dict(out["kernel"])
-    if out["approximation"] is not None:
-        out["approximation"] = dataclasses.asdict(out["approximation"])
-    if isinstance(out["normalize"], np.bool_):
-        out["normalize"] = bool(out["normalize"])
-    for k in ("selection_subsample", "seed"):
-        out[k] = int(out[k])
-    if out["regularization"] != "auto":
-        out["regularization"] = float(out["regularization"])
-    return out
-
-
-def _params_from_plain(d: Mapping[str, Any]) -> dict:
-    out = dict(d)
-    if out.get("kernel") is not None:
-        out["kernel"] = _pair_kernel_from_dict(out["kernel"])
-    if out.get("approximation") is not None:
-        out["approximation"] = approximation_from_dict(dict(out["approximation"]))
-    return out
-
-
-def _selection_to_dict(sel: Selection) -> dict:
-    return {
-        "candidates": [kernel_to_dict(k) for k in sel.candidates],
-        "lambdas_paper": [float(x) for x in sel.lambdas_paper],
-        "scores": [[float(x) for x in row] for row in sel.scores],
-        "state_kernel": None if sel.state_kernel is None else kernel_to_dict(sel.state_kernel),
-        "lambda_paper": float(sel.lambda_paper),
-        "subsample": int(sel.subsample),
-    }
-
-
-def _selection_from_dict(d: Mapping) -> Selection:
-    return Selection(
-        candidates=tuple(kernel_from_dict(k) for k in d["candidates"]),
-        lambdas_paper=tuple(float(x) for x in d["lambdas_paper"]),
-        scores=tuple(tuple(float(x) for x in row) for row in d["scores"]),
-        state_kernel=None if d["state_kernel"] is None else kernel_from_dict(d["state_kernel"]),
-        lambda_paper=float(d["lambda_paper"]),
-        subsample=int(d["subsample"]),
-    )
-
-
-def _dense_block(
-    kernel: StateActionKernel, X: np.ndarray, A: np.ndarray, lam: float, jitter: float
-) -> DenseSolver:
-    """The dense factor of one block, as :func:`kdrc.kernels.lowrank.dense_factor` made it
-    in ``fit`` (the same Gram matrix plus ``lam + jitter`` on the diagonal)."""
-    import scipy.linalg as sla
-
-    G = _pair_gram(kernel, X, A)
-    diag = np.einsum("ii->i", G)
-    diag += lam + jitter
-    try:
-        c = sla.cho_factor(G, lower=True, overwrite_a=True, check_finite=False)
-    except np.linalg.LinAlgError:
-        raise NumericalError(
-            f"restoring a dense block: the state-action Gram + {lam:g} I (jitter {jitter:g}) "
-            "is not positive definite"
-        ) from None
-    return DenseSolver(c, lam, jitter)
-
-
-@dataclass(eq=False)
-class QueryGram:
-    """A query Gram matrix ``k_X^in(Q, X)`` with a cache for quantities derived from it.
-
-    The dynamic programme builds one per query block and passes it to every
-    stage, so that what depends only on the queries is computed once.  On the
-    low-rank path ``matrix`` is None and ``features`` holds the query features.
-    """
-
-    matrix: np.ndarray | None
-    features: np.ndarray | None = None
-    m: int | None = None
-    cache: dict = field(default_factory=dict)
-    states: np.ndarray | None = None  # the query states, when known
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(number of queries, number of data points m)."""
-        if self.matrix is not None:
-            return self.matrix.shape
-        return (self.features.shape[0], int(self.m))
 
 
 def _safe_denominator(s: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 
 from kdrc.core.errors import InputError, NotFittedError, ShapeError
 from kdrc.core.validation import as_matrix, positive
-from kdrc.embedding.cme import state_gram
+from kdrc.embedding.gram import state_gram
 from kdrc.kernels.base import Kernel
 from kdrc.kernels.features import Approximation, fit_feature_map
 from kdrc.kernels.lowrank import (
