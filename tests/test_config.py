@@ -126,6 +126,41 @@ def test_defaults_resolve_with_output_kernel(data_dir):
     np.testing.assert_allclose(again.values, res.values, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "ambiguity",
+    [
+        {"type": "mmd-support", "radii": [0.05]},
+        {"type": "mmd-ball", "radii": "auto", "replicates": 5},
+    ],
+)
+def test_defaults_resolve_to_a_file_that_keeps_the_output_kernel(data_dir, ambiguity):
+    """The sets that use the output kernel directly (the support ball's MMD, the "auto"
+    radius's bootstrap) give the same values from the resolved file: the selected state
+    kernel inside k_Y and the output kernel are both written."""
+    doc = _doc()
+    del doc["kernel"], doc["embedding"]
+    doc["problem"]["horizon"] = 3
+    doc["ambiguity"] = ambiguity
+    cfg = _parse(doc, data_dir)
+    res = solve_config(cfg)
+    assert res.cme.output_kernel_ != res.cme.kernel_.state  # the selection moved γ
+    resolved = resolve_config(cfg, res)
+    assert resolved.kernel.output is not None
+    again = solve_config(parse_config(tomli_w_round(resolved, data_dir), base_dir=data_dir))
+    assert again.cme.output_kernel_ == res.cme.output_kernel_
+    np.testing.assert_allclose(again.values, res.values, rtol=0, atol=1e-12)
+
+
+def test_output_kernel_in_a_problem_file(data_dir):
+    doc = _doc()
+    doc["kernel"]["output"] = {"type": "gaussian", "gamma": 7.0}
+    cfg = _parse(doc, data_dir)
+    cme = cfg.build_embedding()
+    assert cme.output_kernel == Gaussian(7.0)
+    doc["kernel"]["output"] = {"type": "gaussian", "gamma": [1.0, 2.0]}
+    assert "kernel.output.gamma" in _error(doc)
+
+
 def tomli_w_round(cfg: Config, base) -> dict:
     import tomllib
 

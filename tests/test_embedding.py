@@ -277,6 +277,7 @@ def test_get_params_set_params_round_trip():
         "seed",
         "approximation",
         "factorization",
+        "output_kernel",
     ]
     assert params["kernel"] is k and params["regularization"] == 0.3
     other = ConditionalMeanEmbedding()

@@ -243,12 +243,13 @@ class KernelTable(SpecTable):
 
 @section
 class KernelConfig(Section):
-    """``[kernel]``: state and action kernels (None: the library's default) and how they
-    combine."""
+    """``[kernel]``: state and action kernels (None: the library's default), how they
+    combine, and the output kernel on next states (None: the state kernel as given)."""
 
     state: KernelTable | None = None
     action: KernelTable | None = None
     combine: Literal["product", "sum"] = "product"
+    output: KernelTable | None = None
 
     def build(self, transitions: Transitions | None = None) -> StateActionKernel:
         """The state-action kernel; a missing state kernel needs the transitions."""

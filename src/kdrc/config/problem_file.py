@@ -109,6 +109,7 @@ class Config(Section):
         if self.kernel is not None:
             _kernel_dims(self.kernel.state, n, "kernel.state")
             _kernel_dims(self.kernel.action, p, "kernel.action")
+            _kernel_dims(self.kernel.output, n, "kernel.output")
         approx = self.embedding.approximation
         st = self.kernel.state if self.kernel is not None else None
         if approx is not None and approx.type == "random-fourier" and st is not None:
@@ -208,6 +209,10 @@ class Config(Section):
             return None
         return wrap_build(lambda: self.kernel.build(transitions), "kernel", self._where())
 
+    def _output_kernel(self):
+        k = None if self.kernel is None else self.kernel.output
+        return None if k is None else k.build()
+
     def build_embedding(self, transitions: Transitions | None = None) -> ConditionalMeanEmbedding:
         """An unfitted :class:`~kdrc.embedding.cme.ConditionalMeanEmbedding`."""
         e = self.embedding
@@ -223,6 +228,7 @@ class Config(Section):
                 e.build_approximation, "embedding.approximation", self._where()
             ),
             factorization=e.factorization,
+            output_kernel=wrap_build(self._output_kernel, "kernel.output", self._where()),
         )
 
     def build_problem(self):

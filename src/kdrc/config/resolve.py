@@ -182,8 +182,8 @@ def resolve_config(config: Config, result) -> Config:
     The kernel becomes the one the embedding used (with the γ a bandwidth
     selection chose), the regularization the λ it used (in the same
     convention), the bandwidth ``"fixed"``; where the selection changed the
-    state kernel, the output kernel that defines the RKHS norm is written
-    into the ambiguity set (``norm.kernel``).  Solving the resolved config
+    state kernel, the output kernel is written as ``[kernel] output`` (and, as
+    before, into an mmd-ball's ``norm.kernel``).  Solving the resolved config
     again gives the same result.
     """
     cme = result.cme
@@ -195,6 +195,11 @@ def resolve_config(config: Config, result) -> Config:
             state=_kernel_table(kernel.state),
             action=_kernel_table(kernel.action),
             combine=kernel.combine,
+            # the output kernel, where a bandwidth selection left it apart from the state
+            # kernel inside k_Y (it defines the MMD: mmd-support, "auto" radii)
+            output=None
+            if cme.output_kernel_ == kernel.state
+            else _kernel_table(cme.output_kernel_),
         ),
         embedding=_embedding_config(cme),
         ambiguity=_ambiguity_config(amb),

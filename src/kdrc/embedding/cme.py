@@ -58,6 +58,7 @@ from kdrc.embedding.selection import (
 )
 from kdrc.kernels.base import (
     DEFAULT_BLOCK_BYTES,
+    Kernel,
     StateActionKernel,
     kernel_from_dict,
     kernel_to_dict,
@@ -123,6 +124,10 @@ class ConditionalMeanEmbedding(BaseEstimator):
     approximation : Nystrom or RandomFourier, optional
         Low-rank path (see :mod:`kdrc.kernels.features`): O(m r) memory, no m × m array
         is formed anywhere (embedding, RKHS norm, DP).  None: the exact path.
+    output_kernel : Kernel, optional
+        The kernel on next states whose RKHS the embedding lives in (it defines the
+        MMD of the ambiguity sets).  None: the state kernel as given, before any
+        bandwidth selection changes the one inside ``k_Y``.
 
     Attributes
     ----------
@@ -130,6 +135,7 @@ class ConditionalMeanEmbedding(BaseEstimator):
     kernel_ : StateActionKernel
         The kernel actually used (γ possibly selected).
     output_kernel_ : Kernel
+        ``output_kernel``, or the state kernel as given.
     lambda_eff_ : float
         The value added to the Gram diagonal.
     regularization_ : float
@@ -155,6 +161,7 @@ class ConditionalMeanEmbedding(BaseEstimator):
     seed: int = 0
     approximation: Approximation | None = None
     factorization: Literal["auto", "dense"] = "auto"
+    output_kernel: Kernel | None = None
 
     # -- fitting
     def _validate_params(self) -> None:
@@ -163,6 +170,11 @@ class ConditionalMeanEmbedding(BaseEstimator):
             raise InputError(
                 f"kernel must be a StateActionKernel or None, got {type(self.kernel).__name__} "
                 "(wrap a state kernel as StateActionKernel(state, Delta()))"
+            )
+        if self.output_kernel is not None and not isinstance(self.output_kernel, Kernel):
+            raise InputError(
+                f"output_kernel must be a kernel on states or None, got "
+                f"{type(self.output_kernel).__name__}"
             )
         if self.convention not in ("unscaled", "paper"):
             raise InputError(f"convention must be 'unscaled' or 'paper', got {self.convention!r}")
@@ -230,7 +242,7 @@ class ConditionalMeanEmbedding(BaseEstimator):
                 f"dimension {transitions.state_dim}"
             )
         m = transitions.m
-        self.output_kernel_ = kernel.state
+        self.output_kernel_ = kernel.state if self.output_kernel is None else self.output_kernel
         self.selection_ = None
         if self.regularization != "auto":
             lam = float(self.regularization)

@@ -67,6 +67,8 @@ def _params_to_plain(params: Mapping[str, Any]) -> dict:
         out["kernel"] = _pair_kernel_to_dict(out["kernel"])
     if out["approximation"] is not None:
         out["approximation"] = dataclasses.asdict(out["approximation"])
+    if out.get("output_kernel") is not None:
+        out["output_kernel"] = kernel_to_dict(out["output_kernel"])
     if isinstance(out["normalize"], np.bool_):
         out["normalize"] = bool(out["normalize"])
     for k in ("selection_subsample", "seed"):
@@ -82,6 +84,8 @@ def _params_from_plain(d: Mapping[str, Any]) -> dict:
         out["kernel"] = _pair_kernel_from_dict(out["kernel"])
     if out.get("approximation") is not None:
         out["approximation"] = approximation_from_dict(dict(out["approximation"]))
+    if out.get("output_kernel") is not None:
+        out["output_kernel"] = kernel_from_dict(out["output_kernel"])
     return out
 
 
