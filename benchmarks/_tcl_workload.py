@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from kdrc.config.schema import parse_config
+from kdrc.config import parse_config
 from kdrc.experiments.tcl import tcl_methods, tcl_transitions
 from kdrc.reference.systems import TCL
 

@@ -6,7 +6,7 @@ system="tcl")`` with the library-default embedding, values at the m next
 states and 35 grid points: 2 × (m + 35) worst cases per stage, about 253 000
 in all.  Its problem document (``kdrc.experiments.tcl.tcl_methods``) is parsed and solved
 through the library's normal path (``Config.build_*`` and ``kdrc.control.dp.solve``,
-as ``kdrc.config.schema.solve_config`` does; the embedding fit is timed apart).
+as ``kdrc.pipeline.solve_config`` does; the embedding fit is timed apart).
 Every call of the worst case is observed (inputs, output, seconds).
 
 Baseline, measured in the same run: the previous solver (HiGHS, block column

@@ -28,10 +28,10 @@ from kdrc import (
     write_transitions_csv,
 )
 from kdrc.ambiguity import AMBIGUITY_SETS
-from kdrc.config import json_schema
-from kdrc.config.schema import (
+from kdrc.config import (
     Config,
     config_to_toml,
+    json_schema,
     load_config,
     parse_config,
     resolve_config,

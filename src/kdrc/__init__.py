@@ -67,7 +67,7 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("DPResult", "solve"), "kdrc.control.dp"),
     "load_result": "kdrc.control.result",
     **dict.fromkeys(("results_equal", "save_result"), "kdrc.control.store"),
-    **dict.fromkeys(("Config", "load_config"), "kdrc.config.schema"),
+    **dict.fromkeys(("Config", "load_config"), "kdrc.config"),
     "solve_config": "kdrc.pipeline",
     "validate_result": "kdrc.validation",
     "json_schema": "kdrc.config.toml",
@@ -177,7 +177,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from kdrc.ambiguity.mmd_support import MMDSupport
     from kdrc.ambiguity.moment import Moment
     from kdrc.ambiguity.nominal import Nominal
-    from kdrc.config.schema import Config, load_config
+    from kdrc.config import Config, load_config
     from kdrc.config.toml import json_schema
     from kdrc.control.dp import DPResult, solve
     from kdrc.control.result import load_result

@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from kdrc.config.schema import (
+from kdrc.config import (
     Config,
     config_to_dict,
     default_grid,

@@ -350,7 +350,7 @@ def sweep(
     against the exact ground truth), sweep.npz (the values and policy at every point, the
     points, the ground truth) and metadata.json, atomically.
     """
-    from kdrc.config.schema import load_config
+    from kdrc.config import load_config
     from kdrc.control.store import Staging, _dumps, check_output_dir
     from kdrc.core.problems import CostProblem
     from kdrc.distributed import sweep as run_sweep

@@ -120,7 +120,7 @@ def solve(
     metadata.json, value_function.png and policy.png; kdrc.load_result(DIR)
     reads it back.
     """
-    from kdrc.config.schema import load_config
+    from kdrc.config import load_config
     from kdrc.control.store import check_output_dir, save_result
     from kdrc.io.tables import file_sha256
     from kdrc.pipeline import solve_config

@@ -6,7 +6,7 @@ the checked value the rest of kdrc reads (``config.problem.horizon``).  Checks
 that need two tables (dimensions against ``data.state``, a random-Fourier
 approximation against the state kernel) are in :meth:`Config._cross_check`.
 The ``build*`` methods make the library's objects (problems, kernels, the
-embedding, the ambiguity set).  See :mod:`kdrc.config.schema` for the file format.
+embedding, the ambiguity set).  See :mod:`kdrc.config` for the file format.
 """
 
 from __future__ import annotations

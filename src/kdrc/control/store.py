@@ -53,7 +53,7 @@ import numpy as np
 
 from kdrc._version import __version__
 from kdrc.ambiguity.calibration import RadiusCalibration
-from kdrc.config.schema import (
+from kdrc.config import (
     Config,
     config_from_result,
     config_to_dict,

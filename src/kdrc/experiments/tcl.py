@@ -242,7 +242,7 @@ def reproduce_tcl(
     """
     import tomli_w
 
-    from kdrc.config.schema import parse_config
+    from kdrc.config import parse_config
     from kdrc.control.store import Staging, _dumps, save_result
     from kdrc.io.plots import plot_reproduce, save_figure
     from kdrc.io.tables import (
