@@ -14,7 +14,7 @@ import numpy as np
 
 from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.problems import CostProblem, ReachAvoidProblem, SafetyProblem
-from kdrc.core.validation import as_matrix
+from kdrc.core.validation import as_matrix, check_finite
 
 Policy = Callable[[int, np.ndarray], Any]
 
@@ -62,6 +62,15 @@ def _backup(problem, cont_values, terms, policy, k, X, acts):
         j = _action_indices(policy, k, X, acts)
         best = q[np.arange(q.shape[0]), j]
     return problem.stage_values(best, terms), j
+
+
+def _checked_terms(problem, X: np.ndarray):
+    """``problem.terms(X)`` on the grid's cells, with finite stage and terminal values."""
+    terms = problem.terms(X)
+    if terms.stage_cost is not None:
+        check_finite(terms.stage_cost, "stage cost")
+    check_finite(terms.terminal, "terminal cost" if problem.kind == "cost" else "terminal value")
+    return terms
 
 
 def _grid_value(problem, cont_values, terms, j=None) -> np.ndarray:

@@ -18,6 +18,7 @@ from kdrc.reference._common import (
     Policy,
     _backup,
     _check_problem_dims,
+    _checked_terms,
     _frozen,
     _grid_value,
     _kind,
@@ -362,11 +363,8 @@ def grid_dp(
         means.append(f)
     P = _transition_matrices(means, edges, noise, clamp=(kind == "cost"))
 
-    terms = problem.terms(X)
-    if terms.stage_cost is not None:
-        check_finite(terms.stage_cost, "stage cost")
+    terms = _checked_terms(problem, X)
     v = terms.terminal
-    check_finite(v, "terminal cost" if kind == "cost" else "terminal value")
 
     values = np.empty((N + 1, cells))
     pol = np.empty((N, cells), dtype=np.int64)

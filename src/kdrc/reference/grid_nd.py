@@ -13,7 +13,7 @@ import numpy as np
 
 from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.problems import Box, CostProblem, ReachAvoidProblem, SafetyProblem
-from kdrc.core.validation import as_matrix, check_finite
+from kdrc.core.validation import as_matrix
 from kdrc.reference._axes import (
     _axes,
     _axis_order,
@@ -27,6 +27,7 @@ from kdrc.reference._common import (
     Policy,
     _backup,
     _check_problem_dims,
+    _checked_terms,
     _frozen,
     _grid_value,
     _kind,
@@ -336,11 +337,8 @@ def grid_dp_nd(
         Vp = np.ascontiguousarray(np.transpose(V, order))
         return np.concatenate([_contract(f, Vp) for f in cache[j]])
 
-    terms = problem.terms(X)
-    if terms.stage_cost is not None:
-        check_finite(terms.stage_cost, "stage cost")
+    terms = _checked_terms(problem, X)
     v = terms.terminal
-    check_finite(v, "terminal cost" if kind == "cost" else "terminal value")
 
     values = np.empty((N + 1, G))
     pol = np.empty((N, G), dtype=np.int64)
