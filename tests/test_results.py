@@ -26,8 +26,9 @@ from kdrc import (
     save_result,
     solve,
 )
-from kdrc.control.store import MANIFEST, OWN_FILES, values_table
+from kdrc.control.store import OWN_FILES, values_table
 from kdrc.core.errors import ResultError
+from kdrc.io.folders import MANIFEST
 from kdrc.io.plots import new_figure, plot_policy, plot_values
 
 GRID = np.linspace(18.0, 23.0, 15)[:, None]

@@ -351,9 +351,10 @@ def sweep(
     points, the ground truth) and metadata.json, atomically.
     """
     from kdrc.config import load_config
-    from kdrc.control.store import Staging, _dumps, check_output_dir
     from kdrc.core.problems import CostProblem
     from kdrc.distributed import sweep as run_sweep
+    from kdrc.io.folders import Staging, check_output_dir
+    from kdrc.io.folders import json_text as _dumps
     from kdrc.io.tables import atomic_write_text, file_sha256, table_csv
     from kdrc.reference.systems import TransitionSampler
 

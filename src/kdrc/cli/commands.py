@@ -121,7 +121,8 @@ def solve(
     reads it back.
     """
     from kdrc.config import load_config
-    from kdrc.control.store import check_output_dir, save_result
+    from kdrc.control.store import save_result
+    from kdrc.io.folders import check_output_dir
     from kdrc.io.tables import file_sha256
     from kdrc.pipeline import solve_config
 
@@ -215,8 +216,9 @@ def validate(
     |exact value of the policy − Monte Carlo|, and the policy's gap to the optimum.
     """
     from kdrc.control.result import load_result
-    from kdrc.control.store import _dumps, read_manifest
+    from kdrc.control.store import read_manifest
     from kdrc.core.provenance import run_metadata
+    from kdrc.io.folders import json_text
     from kdrc.io.plots import save_figure
     from kdrc.io.tables import atomic_write_text, write_table_csv
     from kdrc.validation import plan_validation
@@ -256,7 +258,7 @@ def validate(
                 "run_seconds": round(time.perf_counter() - t0, 3),
                 **run_metadata(**_invocation(ctx)),
             }
-            atomic_write_text(directory / "validation.json", _dumps(meta))
+            atomic_write_text(directory / "validation.json", json_text(meta))
             save_figure(report.figure(), directory / "validation.png")
         if not quiet:
             title = f"validation on {name}, {report.rollouts} rollouts per point"

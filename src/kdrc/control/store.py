@@ -42,10 +42,8 @@ import dataclasses
 import json
 import math
 import os
-import shutil
-import tempfile
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -67,14 +65,12 @@ from kdrc.core.errors import KdrcError, ResultError
 from kdrc.core.provenance import run_metadata
 from kdrc.core.transitions import Transitions
 from kdrc.embedding.cme import ConditionalMeanEmbedding
-from kdrc.io.tables import _umask, atomic_write_text, file_sha256, table_csv, write_transitions_csv
+from kdrc.io.folders import MANIFEST, Staging, json_text, jsonable
+from kdrc.io.tables import atomic_write_text, file_sha256, table_csv, write_transitions_csv
 from kdrc.kernels.base import kernel_from_dict, kernel_to_dict
 
 __all__ = [
-    "MANIFEST",
     "OWN_FILES",
-    "Staging",
-    "check_output_dir",
     "read_result",
     "results_equal",
     "save_result",
@@ -88,7 +84,6 @@ FORMAT = "kdrc-result"
 FORMAT_VERSION = 1
 #: Prefix of the embedding's fitted-state arrays in ``result.npz``.
 STATE_PREFIX = "cme_state."
-MANIFEST = "manifest.json"
 #: Names kdrc writes in a result folder (the only ones ``force`` replaces).
 OWN_FILES = (
     "values.csv",
@@ -103,170 +98,7 @@ OWN_FILES = (
     "validation.png",
     MANIFEST,
 )
-_TMP_MARK = ".kdrc-tmp-"
-
-
-# ---------------------------------------------------------------- the folder
-
-
-def _nearest_existing(p: Path) -> Path:
-    q = p
-    while not q.exists() and q != q.parent:
-        q = q.parent
-    return q
-
-
-def check_output_dir(directory: str | os.PathLike, force: bool = False) -> Path:
-    """Check that a result can be written to ``directory``; return it as an absolute path.
-
-    Raises
-    ------
-    ResultError
-        ``directory`` exists and is not a folder, or is a non-empty folder
-        and ``force`` is False, or it cannot be created or written.
-    """
-    p = Path(os.path.abspath(os.path.expanduser(directory)))
-    if p.exists():
-        if not p.is_dir():
-            raise ResultError(f"{directory}: exists and is not a folder")
-        if any(p.iterdir()) and not force:
-            raise ResultError(
-                f"{directory}: folder exists and is not empty; use --force (force=True) to "
-                "write kdrc's files there (nothing else is deleted or changed)"
-            )
-        probe = p
-    else:
-        probe = _nearest_existing(p.parent)
-        if not probe.is_dir():
-            raise ResultError(f"{directory}: cannot create it: {probe} is not a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise ResultError(f"{directory}: cannot write there: {probe} is not writable")
-    return p
-
-
-class Staging:
-    """A temporary folder next to a destination, renamed (or merged) into it at the end.
-
-    Use as a context manager::
-
-        with Staging(directory, force) as tmp:
-            ...write files into tmp...
-        # committed here; on an exception the temporary folder is removed
-
-    Manifests (``manifest.json``) are moved last, and any manifest of a
-    result being replaced is removed first, so an interrupted commit leaves
-    no folder that :func:`load_result` accepts.
-    """
-
-    def __init__(self, directory: str | os.PathLike, force: bool = False):
-        self.final = check_output_dir(directory, force)
-        self.force = force
-        self.path: Path | None = None
-
-    def __enter__(self) -> Path:
-        # next to the destination, or inside it when it exists (same file system either way)
-        parent = self.final if self.final.is_dir() else self.final.parent
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            self.path = Path(tempfile.mkdtemp(prefix=f".{self.final.name}{_TMP_MARK}", dir=parent))
-            os.chmod(self.path, 0o777 & ~_umask())  # mkdtemp makes 0700
-        except OSError as exc:
-            raise ResultError(f"{self.final}: cannot write there: {exc.strerror or exc}") from None
-        return self.path
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None:
-            self.abort()
-            return
-        try:
-            self.commit()
-        except BaseException:
-            self.abort()
-            raise
-
-    def abort(self) -> None:
-        if self.path is not None and self.path.exists():
-            shutil.rmtree(self.path, ignore_errors=True)
-        self.path = None
-
-    def commit(self) -> Path:
-        tmp, final = self.path, self.final
-        assert tmp is not None
-        try:
-            if not final.exists():
-                os.rename(tmp, final)
-                self.path = None
-                return final
-            # an existing folder (empty, or non-empty with force) is kept, so that its
-            # permissions, and a shell sitting in it, stay as they are; files move in
-            if any(p != tmp for p in final.iterdir()) and not self.force:  # filled meanwhile
-                raise ResultError(f"{final}: folder exists and is not empty; use --force")
-            _check_merge(tmp, final)
-            _merge(tmp, final)
-        except OSError as exc:
-            raise ResultError(f"{final}: cannot write: {exc.strerror or exc}") from None
-        shutil.rmtree(tmp, ignore_errors=True)
-        self.path = None
-        return final
-
-
-def _walk(src: Path) -> Iterator[Path]:
-    for p in sorted(src.rglob("*")):
-        yield p.relative_to(src)
-
-
-def _check_merge(src: Path, dst: Path) -> None:
-    for rel in _walk(src):
-        s, d = src / rel, dst / rel
-        if d.exists() and s.is_dir() != d.is_dir():
-            kind = "a folder" if d.is_dir() else "a file"
-            raise ResultError(f"{d}: is {kind} of yours; kdrc would replace it, so it stops here")
-
-
-def _merge(src: Path, dst: Path) -> None:
-    rels = list(_walk(src))
-    manifests = [r for r in rels if r.name == MANIFEST]
-    for r in manifests:  # invalidate what is being replaced first
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(dst / r)
-    for r in rels:
-        s, d = src / r, dst / r
-        if s.is_dir():
-            d.mkdir(exist_ok=True)
-        elif r.name != MANIFEST:
-            os.replace(s, d)
-    for r in manifests:
-        os.replace(src / r, dst / r)
-
-
 # ------------------------------------------------------------------ writing
-
-
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, np.bool_ | bool):
-        return bool(v)
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.floating | float):
-        f = float(v)
-        return f if math.isfinite(f) else str(f)
-    if isinstance(v, Path):
-        return str(v)
-    if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        return _jsonable(dataclasses.asdict(v))
-    if v is None or isinstance(v, str | int):
-        return v
-    return repr(v)
-
-
-def _dumps(obj: Any) -> str:
-    return json.dumps(_jsonable(obj), indent=2, ensure_ascii=False) + "\n"
 
 
 def values_table(result) -> tuple[list[str], list[list]]:
@@ -308,11 +140,11 @@ def _embedding_info(cme) -> dict:
         "convention": cme.convention,
         "normalize": bool(cme.normalize),
         "jitter": float(getattr(cme, "jitter_", 0.0)),
-        "selection": None if sel is None else _jsonable(sel),
+        "selection": None if sel is None else jsonable(sel),
         "approximation": (
             None
             if getattr(cme, "approximation", None) is None
-            else _jsonable(dataclasses.asdict(cme.approximation))
+            else jsonable(dataclasses.asdict(cme.approximation))
         ),
         "factorization": getattr(cme, "factorization", None),
         "rank": None if getattr(cme, "rank_", None) is None else int(cme.rank_),
@@ -419,7 +251,7 @@ def save_result(
             "actions": tr.actions,
             "next_states": tr.next_states,
             **_typed_arrays(result),
-            "spec": np.asarray(json.dumps(_jsonable(spec))),
+            "spec": np.asarray(json.dumps(jsonable(spec))),
         }
         try:
             with open(tmp / "result.npz", "wb") as fh:
@@ -456,7 +288,7 @@ def save_result(
         if metadata:
             meta.update(metadata)
         meta["save_seconds"] = round(time.perf_counter() - t0, 3)
-        atomic_write_text(tmp / "metadata.json", _dumps(meta))
+        atomic_write_text(tmp / "metadata.json", json_text(meta))
         files.append("metadata.json")
 
         manifest = {
@@ -466,7 +298,7 @@ def save_result(
             "created": meta["saved"],
             "files": {f: file_sha256(tmp / f) for f in files},
         }
-        atomic_write_text(tmp / MANIFEST, _dumps(manifest))
+        atomic_write_text(tmp / MANIFEST, json_text(manifest))
     return final
 
 

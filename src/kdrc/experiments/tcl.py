@@ -243,7 +243,8 @@ def reproduce_tcl(
     import tomli_w
 
     from kdrc.config import parse_config
-    from kdrc.control.store import Staging, _dumps, save_result
+    from kdrc.control.store import save_result
+    from kdrc.io.folders import Staging, json_text
     from kdrc.io.plots import plot_reproduce, save_figure
     from kdrc.io.tables import (
         atomic_write_text,
@@ -365,7 +366,7 @@ def reproduce_tcl(
                 "run_seconds": run_seconds,
                 **(extra_metadata or {}),
             }
-            atomic_write_text(tmp / "metadata.json", _dumps(meta))
+            atomic_write_text(tmp / "metadata.json", json_text(meta))
     return TCLReproduction(
         path=staging.final,
         grid=grid,
