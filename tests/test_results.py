@@ -17,6 +17,7 @@ from kdrc import (
     CostProblem,
     Gaussian,
     MMDBall,
+    MMDSupport,
     QuadraticCost,
     SafetyProblem,
     StateActionKernel,
@@ -334,7 +335,15 @@ def test_loading_restores_the_embedding_without_fitting(tmp_path, monkeypatch):
     assert sum(shape[1] for k, shape in stored.items() if k.endswith(".F")) == res.cme.rank_
     assert sum(shape[0] for k, shape in stored.items() if k.endswith(".F")) == tr.m
     _forbid_fitting(monkeypatch)
-    back = load_result(d)
+    import kdrc.ambiguity.mmd_support as support_module
+    from kdrc.embedding.rkhs import RKHSNorm
+
+    # nor does binding the set factorise anything: the norm is fitted at the first use
+    with monkeypatch.context() as m:
+        m.setattr(RKHSNorm, "fit", lambda *a, **k: pytest.fail("load fitted the RKHS norm"))
+        m.setattr(support_module, "pivoted_cholesky", lambda *a, **k: pytest.fail("factorised"))
+        back = load_result(d)
+        MMDSupport((0.1,)).bind(back.cme)
     assert results_equal(back, res)
     x = np.linspace(18.0, 23.0, 21)[:, None]
     np.testing.assert_array_equal(back.value(x, 0), res.value(x, 0))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,23 +65,29 @@ class MMDBall:
                 "mmd-ball: custom RKHS-norm points are not supported inside the DP "
                 "(values are known at the data's next states)"
             )
-        norm = RKHSNorm(spec.kernel, None, spec.regularization).fit(
-            cme.transitions_.next_states,
-            cme.output_kernel_,
-            cme.lambda_eff_,
-            approximation=cme.approximation,
-            dense=cme.factorization == "dense",
-        )
         radii, cal = resolve_radii(self, cme, actions)
-        return _BoundMMDBall(cme, radii, norm, cal)
+        return _BoundMMDBall(cme, radii, RKHSNorm(spec.kernel, None, spec.regularization), cal)
 
 
 @dataclass(eq=False)
 class _BoundMMDBall(Bound):
     cme: ConditionalMeanEmbedding
     radii: tuple[float, ...]
-    norm: RKHSNorm
+    norm_spec: RKHSNorm  # unfitted: fitted at the first worst case
     calibration: RadiusCalibration | None = None
+
+    @functools.cached_property
+    def norm(self) -> RKHSNorm:
+        """The RKHS-norm estimate at the data's next states, fitted when first needed (so
+        binding, e.g. when a saved result is loaded, factorises nothing)."""
+        cme, spec = self.cme, self.norm_spec
+        return RKHSNorm(spec.kernel, None, spec.regularization).fit(
+            cme.transitions_.next_states,
+            cme.output_kernel_,
+            cme.lambda_eff_,
+            approximation=cme.approximation,
+            dense=cme.factorization == "dense",
+        )
 
     def worst_case(
         self, values, gram, actions, sense: Sense, *, support_values=None, needed=None

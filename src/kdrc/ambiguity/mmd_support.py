@@ -8,6 +8,7 @@ in a worker process (:mod:`kdrc.solvers.path_workers`).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import warnings
 import weakref
@@ -149,16 +150,7 @@ class MMDSupport:
                 f"the data's states have dimension {d}"
             )
         radii, cal = resolve_radii(self, cme, actions)
-        Xn = cme.transitions_.next_states
-        kernel = cme.output_kernel_
-        if Zs is None:
-            F, _ = pivoted_cholesky(kernel, Xn, tol=self.rank_tol, max_rank=min(Xn.shape[0], 3000))
-            return _BoundMMDSupport(cme, radii, self, F, None, None, cal)
-        # Union factor: the centre ψ̂ lives on the next states, the distributions on Z.
-        U = np.vstack([Zs, Xn])
-        F, _ = pivoted_cholesky(kernel, U, tol=self.rank_tol, max_rank=min(U.shape[0], 3000))
-        k = Zs.shape[0]
-        return _BoundMMDSupport(cme, radii, self, F[:k], F[k:], Zs, cal)
+        return _BoundMMDSupport(cme, radii, self, Zs, cal)
 
 
 @dataclass(eq=False)
@@ -166,8 +158,6 @@ class _BoundMMDSupport(Bound):
     cme: ConditionalMeanEmbedding
     radii: tuple[float, ...]
     spec: MMDSupport
-    F: np.ndarray  # factor rows of the support points
-    F_centre: np.ndarray | None  # factor rows of the next states (custom support only)
     support_points: np.ndarray | None  # support points whose values the DP must provide
     calibration: RadiusCalibration | None = None
     # what the solver did so far (diagnostics()): the largest certified gap, restorations,
@@ -178,6 +168,31 @@ class _BoundMMDSupport(Bound):
 
     #: worst_case takes ``needed`` (the rows whose values the DP keeps)
     skips_rows = True
+
+    @functools.cached_property
+    def _factors(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """Pivoted-Cholesky factor rows of the output kernel's Gram on the support and, for
+        a custom support, on the next states (where the centre ψ̂ lives): computed at the
+        first worst case, so binding (e.g. loading a saved result) factorises nothing."""
+        Xn = self.cme.transitions_.next_states
+        kernel, tol = self.cme.output_kernel_, self.spec.rank_tol
+        if self.support_points is None:
+            F, _ = pivoted_cholesky(kernel, Xn, tol=tol, max_rank=min(Xn.shape[0], 3000))
+            return F, None
+        U = np.vstack([self.support_points, Xn])  # the distributions live on Z
+        F, _ = pivoted_cholesky(kernel, U, tol=tol, max_rank=min(U.shape[0], 3000))
+        k = self.support_points.shape[0]
+        return F[:k], F[k:]
+
+    @property
+    def F(self) -> np.ndarray:
+        """Factor rows of the support points."""
+        return self._factors[0]
+
+    @property
+    def F_centre(self) -> np.ndarray | None:
+        """Factor rows of the next states (custom support only)."""
+        return self._factors[1]
 
     @property
     def gap_tol(self) -> float:
