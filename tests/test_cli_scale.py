@@ -503,6 +503,77 @@ def test_sweep_refuses_a_non_empty_folder_and_radii_for_a_set_without_them(work,
     assert not (tmp_path / "n").exists()
 
 
+def test_sweep_writes_what_the_library_computes(work, tmp_path):
+    # kdrc.experiments.sweep is what the command runs: the same settings write the same files
+    from kdrc.config.schema import load_config
+    from kdrc.core.errors import InputError
+    from kdrc.experiments.sweep import SWEEP_COLUMNS, SWEEP_FILES, plan_sweep
+    from kdrc.reference.systems import TCL
+
+    opts = ["--regularization", "0.05,auto", "--radii", "0,0.01", "--cells", 300]
+    cmd = ["sweep", work / "tcl.toml", "--out", tmp_path / "cli", "--scheduler", "serial"]
+    ok(run(*cmd, *opts, "--system", "tcl", "-q"))
+    cfg = load_config(work / "tcl.toml")
+    plan = plan_sweep(
+        cfg,
+        radii=[0.0, 0.01],
+        regularizations=[0.05, "auto"],
+        system=TCL(),
+        system_name="tcl",
+        noise="authors' (normal sd 6.25 truncated to ±0.3608)",
+        cells=300,
+        problem_file=work / "tcl.toml",
+    )
+    assert (plan.configurations, plan.has_reference) == (2, True)
+    assert plan.ground_truth == "grid_dp, 300 cells" and plan.points.shape == (9, 1)
+    steps = []
+    rec = plan.run(tmp_path / "lib", scheduler="serial", progress=lambda *s: steps.append(s))
+    assert [s[0] for s in steps if s[1:] == (1, 1)] == [
+        "ground truth (grid_dp, 300 cells)",
+        "2 configuration(s) × 2 radii (serial)",
+        "writing the sweep",
+    ]
+    assert rec.path == tmp_path / "lib" and sorted(p.name for p in rec.path.iterdir()) == sorted(
+        SWEEP_FILES
+    )
+    assert (rec.rows, rec.configurations, rec.where) == (4, 2, "serial")
+    assert rec.has_safe_set and rec.has_reference and not rec.seeded
+    # the record is what the command wrote (timings apart)
+    header, rows = _sweep_table(tmp_path / "cli")
+    keep = [i for i, c in enumerate(rec.columns) if c not in TIMING]
+    assert list(rec.columns) == list(SWEEP_COLUMNS) == read_csv(tmp_path / "cli" / "sweep.csv")[0]
+    assert header == [rec.columns[i] for i in keep]
+    assert rows == _sweep_table(tmp_path / "lib")[1]
+    for r_cli, r_lib in zip(rows, rec.table, strict=True):
+        for j, i in enumerate(keep):
+            x = r_lib[i]
+            if x is None:
+                assert r_cli[j] == ""
+            elif isinstance(x, float):
+                assert float(r_cli[j]) == x
+            else:
+                assert r_cli[j] == str(x)
+    with np.load(tmp_path / "cli" / "sweep.npz") as a:
+        assert sorted(a.files) == sorted(rec.arrays)
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], rec.arrays[k])
+    meta = json.loads((tmp_path / "cli" / "metadata.json").read_text())
+    assert [k for k in meta if k not in ("command", "arguments")] == list(rec.metadata)
+    timing = {"created", "sweep_seconds", "run_seconds", "command", "arguments", "ground_truth"}
+    mine = json.loads((tmp_path / "lib" / "metadata.json").read_text())
+    assert {k: v for k, v in meta.items() if k not in timing} == {
+        k: v for k, v in mine.items() if k not in timing
+    }
+    assert meta["ground_truth"]["method"] == mine["ground_truth"]["method"] == plan.ground_truth
+    assert meta["radii"] == [0.0, 0.01] and meta["regularizations"] == [0.05, "auto"]
+    with pytest.raises(InputError, match="4-D states"):
+        plan_sweep(cfg, system=SYSTEMS["cwh"](), system_name="cwh")
+    with pytest.raises(InputError, match="give a system"):
+        plan_sweep(cfg, seeds=[1])
+    with pytest.raises(InputError, match=">= 0"):
+        plan_sweep(cfg, radii=[-0.1])
+
+
 def _with_ambiguity(text: str, ambiguity: str) -> str:
     """A problem file with its [ambiguity] section replaced."""
     head, rest = text.split("[ambiguity]\n", 1)

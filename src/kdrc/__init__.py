@@ -6,7 +6,7 @@ dynamic programming for safety, reach-avoid and cost problems.
 
 The package is layered; each subpackage imports only those below it:
 
-``cli`` → ``experiments`` / ``validation`` → ``pipeline`` / ``distributed`` →
+``cli`` → ``experiments`` → ``validation`` → ``pipeline`` / ``distributed`` →
 ``control`` → ``config`` → ``io`` → ``ambiguity`` → ``embedding`` →
 ``reference`` / ``solvers`` → ``kernels`` → ``core`` (the contract in
 ``pyproject.toml``, checked by import-linter in ``make test``).
