@@ -234,7 +234,7 @@ def sweep(
     """A parameter sweep of a problem file: data sets (--seeds) × λ × γ, every radius.
 
     Each configuration is one task (kdrc.distributed.sweep) that fits the file's embedding
-    (every [embedding] and [kernel] setting, with the configuration's λ and γ) once and
+    (every \\[embedding] and \\[kernel] setting, with the configuration's λ and γ) once and
     solves the file's ambiguity set (with --radii, for sets that have radii) for all
     radii: each configuration gives what kdrc solve gives for it.  Writes into OUT:
     sweep.csv (one row per configuration and radius: the mean stage-0 value over the
