@@ -85,9 +85,9 @@ class MMDSupport:
     report_bounds : bool
         Also keep the other (primal) bound of every worst case: the DP then
         records, at each output point and stage, the other side of that
-        stage's Bellman backup (``DPResult.metadata["bellman_bounds"]``), so
-        the certified gap of each step can be read off, and a bracket of the
-        DP value itself (``metadata["value_bounds"]``): the exact robust value,
+        stage's Bellman backup (``DPResult.bounds.step``), so the certified gap
+        of each step can be read off, and a bracket of the DP value itself
+        (``DPResult.bounds.value``): the exact robust value,
         with every inner problem solved exactly, lies between ``result.values``
         and these values.  They carry the largest gap on the support from stage
         to stage (the backup is nonexpansive), so they are conservative.
