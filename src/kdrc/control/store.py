@@ -330,11 +330,7 @@ def read_manifest(directory: str | os.PathLike, *, check_hashes: bool = True) ->
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         fmt = manifest.get("format") if isinstance(manifest, dict) else None
         raise ResultError(f"{directory}: not a kdrc result folder (format {fmt!r})")
-    if manifest.get("version") != FORMAT_VERSION:
-        raise ResultError(
-            f"{directory}: result format version {manifest.get('version')!r}, this kdrc reads "
-            f"version {FORMAT_VERSION}"
-        )
+    _check_version(manifest.get("version"), directory)
     files = manifest.get("files")
     if not isinstance(files, dict) or "result.npz" not in files:
         raise ResultError(f"{mpath}: the manifest lists no result.npz")
@@ -345,6 +341,21 @@ def read_manifest(directory: str | os.PathLike, *, check_hashes: bool = True) ->
         if check_hashes and file_sha256(p) != digest:
             raise ResultError(f"{directory}: {name} was changed or damaged since it was saved")
     return manifest
+
+
+def _check_version(version: Any, where: str | os.PathLike) -> None:
+    """Refuse a format version other than :data:`FORMAT_VERSION` (a later kdrc's folder, or
+    an edited one) before anything in it is read as this version's."""
+    if type(version) is not int or version != FORMAT_VERSION:  # not True, 1.0 or "1"
+        shown = version if type(version) is int else repr(version)
+        raise ResultError(
+            f"{where}: result format version {shown}; this kdrc reads version {FORMAT_VERSION}"
+            + (
+                " (written by a newer kdrc: upgrade kdrc to read it)"
+                if type(version) is int and version > FORMAT_VERSION
+                else ""
+            )
+        )
 
 
 def read_result(directory: str | os.PathLike) -> dict[str, Any]:
@@ -374,8 +385,9 @@ def read_result(directory: str | os.PathLike) -> dict[str, Any]:
         spec = json.loads(str(arrays["spec"]))
     except (OSError, ValueError, KeyError) as exc:
         raise ResultError(f"{d / 'result.npz'}: unreadable: {exc}") from None
-    if spec.get("format") != FORMAT:
+    if not isinstance(spec, dict) or spec.get("format") != FORMAT:
         raise ResultError(f"{d / 'result.npz'}: not a kdrc result")
+    _check_version(spec.get("version"), d / "result.npz")
     try:
         cfg = parse_config(spec["config"], base_dir=d, source=str(d / "result.npz"))
         tr = Transitions(
