@@ -532,9 +532,7 @@ def test_a_worker_killed_mid_sweep_is_retried_with_the_same_numbers(
 def test_a_sweep_whose_task_kills_every_worker_writes_nothing(
     work, cluster, faulty_connect, tmp_path
 ):
-    from distributed import KilledWorker
-
-    from kdrc.core.errors import KdrcError
+    from kdrc.core.errors import NumericalError
 
     mark = tmp_path / "killed"
     faulty_connect["text"] = WORKER_FAULT.format(once=False, mark=str(mark))
@@ -546,9 +544,8 @@ def test_a_sweep_whose_task_kills_every_worker_writes_nothing(
 
     old = cluster.run_on_scheduler(no_retries)
     try:
-        # today dask's KilledWorker reaches the caller as it is (``kdrc sweep`` would show
-        # a traceback); a KdrcError is what it should become
-        with pytest.raises((KilledWorker, KdrcError)):
+        # dask's KilledWorker becomes a one-line NumericalError (no traceback from kdrc sweep)
+        with pytest.raises(NumericalError, match="a dask worker died while running a sweep"):
             _plan(work).run(tmp_path / "dask", scheduler=cluster.scheduler.address)
     finally:
         cluster.run_on_scheduler(

@@ -14,7 +14,7 @@ from threadpoolctl import threadpool_limits
 
 from kdrc.ambiguity import AmbiguitySet, MMDBall, Nominal
 from kdrc.control.dp import solve
-from kdrc.core.errors import InputError, ShapeError
+from kdrc.core.errors import InputError, NumericalError, ShapeError
 from kdrc.core.problems import Problem
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import as_matrix
@@ -327,5 +327,21 @@ def sweep(
                 client.submit(_sweep_task, ref_of[id(src)], spec_f, c, pure=False)
                 for src, c in zip(sources, configs, strict=True)
             ]
-            out = client.gather(futures)
+            out = _gather(client, futures)
     return [row for rows in out for row in rows]
+
+
+def _gather(client, futures) -> list:
+    """The tasks' results; a worker that died more often than the scheduler allows
+    (dask's ``KilledWorker``) is a :class:`~kdrc.core.errors.NumericalError`, not a
+    traceback. A task's own error (a KdrcError) reaches the caller as it is."""
+    from distributed import KilledWorker
+
+    try:
+        return client.gather(futures)
+    except KilledWorker as exc:
+        raise NumericalError(
+            f"a dask worker died while running a sweep task ({exc}); nothing was written. "
+            "Rerun (dask retries a task on another worker), give the workers more memory, "
+            "or use --scheduler serial"
+        ) from None
