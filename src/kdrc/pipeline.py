@@ -7,7 +7,9 @@ configuration in its metadata.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import warnings
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -20,11 +22,20 @@ from kdrc.config import (
     load_config,
     resolve_config,
 )
-from kdrc.control.dp import solve
-from kdrc.core.errors import ConfigError, InputError, KdrcError, NotFittedError
+from kdrc.control.dp import DEFAULT_CACHE_BYTES, solve
+from kdrc.core import resources
+from kdrc.core.errors import (
+    ConfigError,
+    InputError,
+    KdrcError,
+    KdrcResourceWarning,
+    NotFittedError,
+    ResourceError,
+)
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import check_is_fitted
 from kdrc.embedding.cme import ConditionalMeanEmbedding
+from kdrc.kernels.base import Delta
 
 __all__ = ["solve_config"]
 
@@ -55,9 +66,18 @@ def solve_config(
     -------
     DPResult
         With ``metadata["config"]`` holding the resolved config as a dict.
+
+    Raises
+    ------
+    ResourceError
+        The solve would need more memory than is available
+        (:mod:`kdrc.core.resources`): checked from the config alone before the data
+        are read (the output grid, the horizon), then with the data before the fit.
+        A long solve gets a :class:`~kdrc.core.errors.KdrcResourceWarning` before the fit.
     """
     if not isinstance(config, Config):
         config = load_config(config)
+    config.check_resources()  # the grid and horizon, before the data are read
     tr = transitions if transitions is not None else config.load_data()
     config.check_data(tr)
     problem = config.build_problem()
@@ -66,6 +86,7 @@ def solve_config(
     if points.size == 0:
         config = replace(config, output=default_grid(tr.states.min(axis=0), tr.states.max(axis=0)))
         points = config.grid()
+    checked = cme is None
     if cme is not None:
         try:
             check_is_fitted(cme)
@@ -77,6 +98,7 @@ def solve_config(
             raise InputError("solve_config: the given embedding was fitted to other transitions")
     else:
         cme = config.build_embedding(tr)
+        _check_resources(config, tr, cme, points.shape[0], ambiguity)
         if progress is not None:
             progress("fit", 0, 1)
         try:
@@ -88,6 +110,82 @@ def solve_config(
         if progress is not None:
             progress("fit", 1, 1)
     cb = None if progress is None else (lambda done, total: progress("solve", done, total))
-    result = solve(problem, cme, ambiguity, points=points, progress=cb)
+    # checked above with the fit (the DP only refuses); a given embedding: the DP checks
+    with resources.warned() if checked else contextlib.nullcontext():
+        result = solve(problem, cme, ambiguity, points=points, progress=cb)
     result.metadata["config"] = config_to_dict(resolve_config(config, result))
     return result
+
+
+def _check_resources(config: Config, tr: Transitions, cme, points: int, ambiguity) -> None:
+    """Refuse (or warn about) the fit and the DP before fitting (:mod:`kdrc.core.resources`).
+
+    The Gram blocks are the data's distinct actions when the kernel is a product with a
+    delta action kernel (the default), else one block of m.  On the exact ``"auto"`` path
+    the numerical rank is found by the fit: the refusal counts the low-rank work array,
+    and a warning says when the dense fallback (a high rank) would not fit.
+    """
+    m = tr.m
+    kernel = cme.kernel
+    delta = kernel is None or (kernel.combine == "product" and isinstance(kernel.action, Delta))
+    blocks = [m]
+    if delta:
+        blocks = [int(c) for c in np.unique(tr.actions, axis=0, return_counts=True)[1]]
+    approx = cme.approximation
+    rank = None if approx is None else int(getattr(approx, "rank", getattr(approx, "features", 0)))
+    factorization = "auto" if approx is not None else cme.factorization
+    fit_rank = rank if approx is not None else (None if factorization == "dense" else 0)
+    largest = max(blocks)
+    what = f"the Gram factor of {len(blocks)} block(s) of up to {resources.format_count(largest)}"
+    fit = resources.Need(
+        "data",
+        f"{resources.format_count(m)} transitions",
+        resources.factor_bytes(blocks, factorization=factorization, rank=fit_rank),
+        resources.factor_flops(
+            blocks,
+            dim=tr.state_dim,
+            factorization=factorization,
+            rank=fit_rank,
+            subsample=cme.selection_subsample,
+        ),
+        what,
+    )
+    # the solve with the factor per stage and radius: known but for the exact auto path,
+    # whose rank the fit finds (not counted: at most the expectations' 2 n m, as n >= m)
+    solve_flops = {"dense": 2.0 * sum(b * b for b in blocks), "auto": 0.0}[factorization]
+    if rank is not None:
+        solve_flops = 4.0 * m * rank
+    radii = getattr(ambiguity, "radii", (0.0,))
+    dp = resources.dp_need(
+        m,
+        points,
+        config.problem.horizon,
+        len(config.problem.actions),
+        1 if isinstance(radii, str) else len(radii),
+        width=rank,
+        robust=config.ambiguity.type != "nominal",
+        blocked=delta,
+        solve_flops=solve_flops,
+        cache_bytes=DEFAULT_CACHE_BYTES,
+        keys=(
+            "output.grid" if config.output.grid is not None else "output.points",
+            "problem.horizon",
+            "data",
+        ),
+    )
+    resources.check([fit, dp], stacklevel=3)
+    if fit_rank == 0:  # the exact auto path: what a dense fallback would need
+        dense = resources.factor_bytes(blocks, factorization="auto")
+        try:
+            resources.check([resources.Need("data", "", dense), dp], warn=False)
+        except ResourceError:
+            available, _ = resources.memory_available()
+            warnings.warn(
+                f"data: {resources.format_count(m)} transitions: if the state-action Gram's "
+                f"numerical rank exceeds a quarter of a block ({int(largest / 4)}), the dense "
+                f"fallback needs ≈ {resources.format_bytes(dense + dp.bytes)}, more than the "
+                f"{resources.format_bytes(available)} available (set embedding.approximation "
+                "to bound it)",
+                KdrcResourceWarning,
+                stacklevel=3,
+            )

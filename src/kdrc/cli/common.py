@@ -102,7 +102,12 @@ def _print_table(table: Any) -> None:
 
 
 class _Reporter:
-    """Rich progress bars on stderr (disabled by ``--quiet``)."""
+    """Rich progress bars on stderr (disabled by ``--quiet``).
+
+    Inside it, kdrc's own warnings (:class:`kdrc.core.errors.KdrcWarning`, e.g. a long
+    solve) are printed as one line ``kdrc: warning: ...`` on stderr, or not at all under
+    ``--quiet``; other warnings are shown as Python shows them.
+    """
 
     def __init__(self, quiet: bool):
         from rich.console import Console
@@ -128,11 +133,35 @@ class _Reporter:
         )
 
     def __enter__(self) -> _Reporter:
+        import warnings
+
+        from kdrc.core.errors import KdrcWarning
+
+        self._warnings = warnings.catch_warnings()
+        self._warnings.__enter__()
+        warnings.simplefilter("ignore" if self.quiet else "always", KdrcWarning)
+        shown = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None) -> None:
+            if issubclass(category, KdrcWarning):
+                self.progress.console.print(
+                    f"kdrc: warning: {_one_line(str(message))}",
+                    highlight=False,
+                    soft_wrap=True,
+                    markup=False,
+                )
+            else:
+                shown(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
         self.progress.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
-        self.progress.__exit__(*exc)
+        try:
+            self.progress.__exit__(*exc)
+        finally:
+            self._warnings.__exit__(*exc)
 
     def info(self, msg: str) -> None:
         if not self.quiet:

@@ -240,5 +240,44 @@ class Config(Section):
         return wrap_build(self.ambiguity.build, "ambiguity", self._where())
 
     def grid(self) -> np.ndarray:
-        """The output points (G, n): the grid, or the rows of the points file."""
+        """The output points (G, n): the grid, or the rows of the points file.
+
+        A grid too large to solve on is refused before it is built
+        (:meth:`check_resources`).
+        """
+        self.check_resources()
         return self.output.array(self.data.state, self._where())
+
+    def check_resources(self) -> None:
+        """Refuse a grid or horizon that cannot fit in memory, from the file alone.
+
+        Counts the grid array and the DP's value arrays over the grid points (no data:
+        a lower bound; :func:`kdrc.pipeline.solve_config` checks again with the data).
+
+        Raises
+        ------
+        ResourceError
+            ``"output.grid: 10⁸ points need ≈ 35 GB (…); this machine has 23 GB available"``
+            (the key of the largest of the horizon and the grid).
+        """
+        from kdrc.core import resources
+
+        g = self.output.grid
+        G = 0 if g is None else resources.grid_size(g.points)
+        radii = getattr(self.build_ambiguity(), "radii", (0.0,))
+        dp = resources.dp_need(
+            0,
+            G,
+            self.problem.horizon,
+            len(self.problem.actions),
+            1 if isinstance(radii, str) else len(radii),
+            robust=self.ambiguity.type != "nominal",
+            keys=("output.grid", "problem.horizon", "data"),
+        )
+        grid = resources.Need(
+            "output.grid",
+            f"{resources.format_count(G)} points",
+            resources.grid_bytes(G, self.state_dim),
+            detail="the grid array",
+        )
+        resources.check([grid, dp], warn=False)

@@ -25,12 +25,13 @@ from kdrc.ambiguity.base import AmbiguitySet
 from kdrc.ambiguity.nominal import Nominal
 from kdrc.control.backup import bellman_step, nominal_q, other_side
 from kdrc.control.result import DPResult, ValueBounds
+from kdrc.core import resources
 from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.problems import CostProblem, Problem, ReachAvoidProblem, SafetyProblem
 from kdrc.core.provenance import run_metadata
 from kdrc.core.validation import as_matrix, check_is_fitted
 from kdrc.embedding.cme import ConditionalMeanEmbedding
-from kdrc.kernels.base import row_blocks
+from kdrc.kernels.base import Delta, row_blocks
 
 __all__ = ["DEFAULT_CACHE_BYTES", "DPResult", "solve"]
 
@@ -52,6 +53,28 @@ def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding) -> None:
             raise ShapeError(
                 f"the {name} has dimension {s.dim}, the data's states have dimension {tr.state_dim}"
             )
+
+
+def _check_resources(problem, cme, bound, G: int, E: int, ambiguity, cache_bytes: int) -> None:
+    """The DP's memory and time (:func:`kdrc.core.resources.dp_need`): refuse or warn."""
+    k = cme.kernel_
+    rank = cme.rank_
+    width = cme.query_bytes(1) // 8
+    need = resources.dp_need(
+        cme.transitions_.m,
+        G,
+        problem.horizon,
+        problem.action_array.shape[0],
+        len(bound.radii),
+        extra=E,
+        width=width,
+        robust=not isinstance(ambiguity, Nominal),
+        other_side=bool(bound.keeps_other_side),
+        blocked=k.combine == "product" and isinstance(k.action, Delta),
+        solve_flops=None if rank is None else 4.0 * cme.transitions_.m * rank,
+        cache_bytes=cache_bytes,
+    )
+    resources.check([need], stacklevel=3)
 
 
 def solve(
@@ -83,6 +106,13 @@ def solve(
     Returns
     -------
     DPResult
+
+    Raises
+    ------
+    ResourceError
+        The value arrays and query Gram would need more memory than is available
+        (:mod:`kdrc.core.resources`); refused before they are allocated.  A long
+        solve gets a :class:`~kdrc.core.errors.KdrcResourceWarning`.
     """
     t0 = time.perf_counter()
     if not isinstance(problem, SafetyProblem | ReachAvoidProblem | CostProblem):
@@ -95,6 +125,11 @@ def solve(
     P = np.empty((0, tr.state_dim)) if points is None else as_matrix(points, "points", tr.state_dim)
     extra = bound.support_points
     E = np.empty((0, tr.state_dim)) if extra is None else np.asarray(extra, dtype=float)
+    try:
+        _check_resources(problem, cme, bound, P.shape[0], E.shape[0], ambiguity, max_cache_bytes)
+    except BaseException:
+        bound.release()
+        raise
     Q = np.vstack([tr.next_states, P, E])
     n = Q.shape[0]
     G = P.shape[0]

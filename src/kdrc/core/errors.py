@@ -37,3 +37,18 @@ class ResultError(KdrcError):
 
 class NotFittedError(KdrcError, AttributeError):
     """An estimator was used before ``fit``."""
+
+
+class ResourceError(KdrcError, MemoryError):
+    """A run would need more memory than is available (see :mod:`kdrc.core.resources`)."""
+
+
+class KdrcWarning(UserWarning):
+    """Base class of the warnings kdrc issues deliberately."""
+
+
+class KdrcResourceWarning(KdrcWarning):
+    """A run will take long (an order-of-magnitude estimate, see :mod:`kdrc.core.resources`).
+
+    Not a subclass of the built-in ``ResourceWarning``, which Python hides by default.
+    """
