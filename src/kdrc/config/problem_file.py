@@ -274,6 +274,12 @@ class Config(Section):
             robust=self.ambiguity.type != "nominal",
             keys=("output.grid", "problem.horizon", "data"),
         )
+        N, R = self.problem.horizon + 1, 1 if isinstance(radii, str) else len(radii)
+        dp = dataclasses.replace(
+            dp,
+            detail=f"{resources.format_count(N)} stages × {resources.format_count(G)} points × "
+            f"{R} {'radius' if R == 1 else 'radii'}, before the data's rows",
+        )
         grid = resources.Need(
             "output.grid",
             f"{resources.format_count(G)} points",
