@@ -49,6 +49,9 @@ def test_factor_estimates_by_hand():
     # flops: the dense Cholesky b³/3 plus the kernel, and the selection on 1000 points
     select = 6 * 9.0 * 1000**3
     got = resources.factor_flops([2000], dim=1, factorization="dense")
+    assert resources.factor_flops([1000, 1000], dim=1, subsample=1000) == pytest.approx(
+        6 * 9.0 * 2 * 500**3 + 2 * (1000**3 / 3 + 20 * 1000**2)
+    )
     assert got == pytest.approx(select + 2000**3 / 3 + 20 * 2000**2)
     got = resources.factor_flops([2000], dim=1, rank=10)
     assert got == pytest.approx(select + 2000 * 100 + 20 * 2000 * 10)

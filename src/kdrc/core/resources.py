@@ -279,13 +279,14 @@ def factor_flops(
 
     Dense: ``Σ (b³/3 + KERNEL_FLOPS · d · b²)``.  Low rank of total rank r:
     ``Σ b r² + KERNEL_FLOPS · d · m r`` (pivoted Cholesky).  The selection (λ and
-    bandwidth by leave-one-out on ``s = min(m, subsample)`` transitions) is counted
-    as ``6 × 9 s³`` (one symmetric eigendecomposition per bandwidth candidate).
+    bandwidth by leave-one-out on ``s = min(m, subsample)`` transitions, which fall
+    into the blocks in proportion) is counted as ``6 × 9 Σ (s b / m)³`` (one symmetric
+    eigendecomposition of each block per bandwidth candidate).
     """
     sizes = [int(b) for b in blocks]
     m = sum(sizes)
     s = min(m, int(subsample))
-    select = 6 * 9.0 * s**3
+    select = 6 * 9.0 * sum((s * b / m) ** 3 for b in sizes) if m else 0.0
     if rank is not None and factorization != "dense":
         r = int(rank)
         return select + sum(b * r * r for b in sizes) + KERNEL_FLOPS * dim * m * r
