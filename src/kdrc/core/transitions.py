@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from kdrc.core.errors import ShapeError
-from kdrc.core.validation import as_matrix, check_rows
+from kdrc.core.validation import as_matrix, check_magnitude, check_rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -22,6 +22,24 @@ class Transitions:
     state_names, action_names : tuple of str, optional
         Column names (used for output tables); default ``x0, x1, ...`` and
         ``a0, a1, ...``.
+
+    Raises
+    ------
+    InputError
+        A value is not finite, or beyond ±1e150
+        (:data:`~kdrc.core.validation.MAX_MAGNITUDE`: squared distances would
+        overflow); the message names the array, the column, the row and the value.
+    ShapeError
+        The arrays' shapes or the names do not match.
+
+    Notes
+    -----
+    Exact duplicate transitions are kept: in sampled data with discrete states
+    they are legitimate and weigh as repeated samples (the embedding's
+    regularisation keeps the repeated rows of the Gram matrix solvable).
+    Constant columns are not refused here, since a subset of good data may
+    have one; :func:`kdrc.io.tables.read_transitions` refuses them in a data
+    file.
     """
 
     states: np.ndarray
@@ -48,6 +66,9 @@ class Transitions:
         an = tuple(self.action_names) or tuple(f"a{i}" for i in range(A.shape[1]))
         if len(sn) != X.shape[1] or len(an) != A.shape[1]:
             raise ShapeError("state_names/action_names do not match the array dimensions")
+        check_magnitude(X, "states", sn)
+        check_magnitude(A, "actions", an)
+        check_magnitude(Xn, "next_states", sn)
         object.__setattr__(self, "state_names", sn)
         object.__setattr__(self, "action_names", an)
 

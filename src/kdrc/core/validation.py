@@ -6,6 +6,17 @@ import numpy as np
 
 from kdrc.core.errors import InputError, NotFittedError, ShapeError
 
+#: Largest magnitude accepted in recorded transitions.  Kernels work with
+#: squared distances; values beyond 1e150 bring them within a factor 1e8 of
+#: float64's overflow (1.8e308), where a sum over dimensions or a variance
+#: overflows and numpy prints a RuntimeWarning.
+MAX_MAGNITUDE = 1e150
+
+#: Smallest spread (max - min) of a varying data column: below it the squared
+#: distances between its values (< 1e-300) underflow towards float64's
+#: subnormal range and no kernel bandwidth can resolve them.
+MIN_SPREAD = 1e-150
+
 
 def as_matrix(x, name: str, dim: int | None = None) -> np.ndarray:
     """Return ``x`` as a finite float64 array of shape (n, d).
@@ -41,6 +52,70 @@ def check_finite(arr: np.ndarray, name: str) -> None:
         bad = np.argwhere(~np.isfinite(arr))[0]
         where = ", ".join(str(int(i)) for i in bad)
         raise InputError(f"{name}: non-finite value {arr[tuple(bad)]} at index ({where})")
+
+
+def check_magnitude(arr: np.ndarray, name: str, columns: tuple[str, ...] = ()) -> None:
+    """Raise :class:`InputError` at the first entry of ``arr`` beyond :data:`MAX_MAGNITUDE`.
+
+    Parameters
+    ----------
+    arr : (n, d) finite array
+    name : str
+        What the rows are (``"states"``), used in the message.
+    columns : tuple of str, optional
+        The column names; the message names the column of the bad entry.
+
+    Raises
+    ------
+    InputError
+        Naming the column, the row (counting from 0), the value and the limit.
+    """
+    big = np.abs(arr) > MAX_MAGNITUDE
+    if not big.any():
+        return
+    i, j = (int(v) for v in np.argwhere(big)[0])
+    col = f"column {columns[j]!r}" if j < len(columns) else f"column {j}"
+    raise InputError(
+        f"{name} {col}, row {i} (counting from 0): value {arr[i, j]:.6g} is too large in "
+        f"magnitude: kdrc accepts |value| <= {MAX_MAGNITUDE:.0e}, beyond which squared "
+        "distances overflow float64; rescale the column (other units)"
+    )
+
+
+def check_spread(values: np.ndarray, name: str, what: str) -> None:
+    """Raise :class:`InputError` if a data column is constant or varies too little.
+
+    Parameters
+    ----------
+    values : (n,) finite array
+        One column of the data.
+    name : str
+        The column, as the user knows it (``"state column 'temp'"``).
+    what : str
+        What a value of the column is, for the message (``"state"``).
+
+    Raises
+    ------
+    InputError
+        Every value is the same (zero variance: a length scale of a multiple of
+        its standard deviation would be 0), or the spread ``max - min`` is
+        below :data:`MIN_SPREAD` (squared distances underflow).
+    """
+    lo, hi = float(np.min(values)), float(np.max(values))
+    if lo == hi:
+        raise InputError(
+            f"{name} is constant: every {what} is {lo!r} (zero variance, so a kernel length "
+            "scale of 0.1 × its std would be 0, and the data say nothing about how the "
+            "transitions depend on it); drop this coordinate from the state and next-state "
+            "columns, or record data where it varies"
+        )
+    spread = hi - lo
+    if spread < MIN_SPREAD:
+        raise InputError(
+            f"{name} varies only by {spread:.3g} (from {lo:.6g} to {hi:.6g}): below "
+            f"{MIN_SPREAD:.0e} squared distances underflow float64 and no kernel can tell "
+            "the values apart; rescale the column (other units)"
+        )
 
 
 def check_rows(**arrays: np.ndarray) -> int:

@@ -33,6 +33,7 @@ import numpy as np
 
 from kdrc.core.errors import DataError, KdrcError, ResultError
 from kdrc.core.transitions import Transitions
+from kdrc.core.validation import MAX_MAGNITUDE, check_spread
 
 __all__ = [
     "atomic_write_bytes",
@@ -82,7 +83,25 @@ def read_transitions(
     DataError
         The file does not exist or cannot be read, a named column is
         missing, a row is ragged, a cell is not a number or not finite; the
-        message names the file, the line and the column.
+        message names the file, the line and the column.  Also the numeric
+        checks of the data's boundary (see Notes).
+
+    Notes
+    -----
+    Numeric checks, each naming the file, the column and the value:
+
+    * a value beyond ±1e150 (:data:`~kdrc.core.validation.MAX_MAGNITUDE`),
+      whose squared distances would overflow float64 (with the CSV line, or
+      the .npz row);
+    * a state or next-state column that is constant (zero variance: the
+      default kernel's length scale, 0.1 × its std, would be 0, and the data
+      say nothing about that coordinate), or whose values spread by less than
+      1e-150 (:data:`~kdrc.core.validation.MIN_SPREAD`: squared distances
+      underflow).  Action columns may be constant: data of one action are
+      fine for a problem with that action (the solve refuses a problem action
+      the data never took, with the delta action kernel).
+
+    Exact duplicate rows are kept as repeated samples, without a warning.
     """
     path = Path(path)
     state = _names(state, "state columns")
@@ -115,9 +134,19 @@ def read_transitions(
         return tuple(out)
 
     try:
-        return Transitions(X, A, Xn, expand(state), expand(action))
+        tr = Transitions(X, A, Xn, expand(state), expand(action))
+        _check_spreads(tr, expand(next_state))
     except KdrcError as exc:
         raise DataError(f"{path}: {exc}") from exc
+    return tr
+
+
+def _check_spreads(tr: Transitions, next_names: Sequence[str]) -> None:
+    """Refuse constant (or unresolvably narrow) state and next-state columns."""
+    for j, name in enumerate(tr.state_names):
+        check_spread(tr.states[:, j], f"state column {name!r}", "state")
+    for j, name in enumerate(next_names):
+        check_spread(tr.next_states[:, j], f"next-state column {name!r}", "next state")
 
 
 def _read_csv(path: Path, wanted: Sequence[str]) -> dict[str, np.ndarray]:
@@ -171,6 +200,12 @@ def _read_csv(path: Path, wanted: Sequence[str]) -> dict[str, np.ndarray]:
                         raise DataError(
                             f"{path}, line {line}, column {name!r}: non-finite value {cell!r}"
                         )
+                    if abs(v) > MAX_MAGNITUDE:
+                        raise DataError(
+                            f"{path}, line {line}, column {name!r}: value {cell!r} is too large "
+                            f"in magnitude: |value| <= {MAX_MAGNITUDE:.0e} is accepted, beyond "
+                            "which squared distances overflow float64; rescale the column"
+                        )
                     data[name].append(v)
         except csv.Error as exc:
             raise DataError(f"{path}, line {reader.line_num}: malformed CSV: {exc}") from exc
@@ -216,6 +251,14 @@ def _read_npz(path: Path, wanted: Sequence[str]) -> dict[str, np.ndarray]:
                 i, j = (int(v) for v in bad[0])
                 raise DataError(
                     f"{path}: array {name!r}, row {i}, column {j}: non-finite value {arr[i, j]}"
+                )
+            big = np.argwhere(np.abs(arr) > MAX_MAGNITUDE)
+            if big.size:
+                i, j = (int(v) for v in big[0])
+                raise DataError(
+                    f"{path}: array {name!r}, row {i}, column {j}: value {arr[i, j]:.6g} is too "
+                    f"large in magnitude: |value| <= {MAX_MAGNITUDE:.0e} is accepted, beyond "
+                    "which squared distances overflow float64; rescale the array"
                 )
             out[name] = arr
     if not rows:
