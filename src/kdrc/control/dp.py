@@ -28,9 +28,9 @@ from kdrc.control.result import DPResult, ValueBounds
 from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.problems import CostProblem, Problem, ReachAvoidProblem, SafetyProblem
 from kdrc.core.provenance import run_metadata
-from kdrc.core.validation import as_matrix, check_is_fitted
+from kdrc.core.validation import as_matrix, check_is_fitted, check_magnitude
 from kdrc.embedding.cme import ConditionalMeanEmbedding
-from kdrc.kernels.base import row_blocks
+from kdrc.kernels.base import Delta, row_blocks
 
 __all__ = ["DEFAULT_CACHE_BYTES", "DPResult", "solve"]
 
@@ -39,7 +39,24 @@ __all__ = ["DEFAULT_CACHE_BYTES", "DPResult", "solve"]
 DEFAULT_CACHE_BYTES = 1536 * 2**20
 
 
-def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding) -> None:
+def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding, points=None) -> None:
+    """Check that ``problem`` (and the output ``points``) can be solved with ``cme``'s data.
+
+    Raises
+    ------
+    ShapeError
+        The problem's actions or state sets have another dimension than the data.
+    InputError
+        A problem action or an output point beyond ±1e150
+        (:data:`~kdrc.core.validation.MAX_MAGNITUDE`, the data's own limit):
+        its squared distances to the data would overflow.
+    InputError
+        With a delta action kernel in a product (the default), a problem action
+        that never occurs in the data: every transition's kernel weight for it
+        is 0, so its expectation would be 0 whatever the value function (a
+        silently wrong value).  Other action kernels (and a delta in a sum,
+        where the state kernel still weighs the data) are not checked.
+    """
     check_is_fitted(cme)
     tr = cme.transitions_
     if problem.action_array.shape[1] != tr.action_dim:
@@ -52,6 +69,37 @@ def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding) -> None:
             raise ShapeError(
                 f"the {name} has dimension {s.dim}, the data's states have dimension {tr.state_dim}"
             )
+    check_magnitude(problem.action_array, "problem actions", tr.action_names)
+    if points is not None:
+        check_magnitude(as_matrix(points, "points", tr.state_dim), "output points", tr.state_names)
+    kernel = cme.kernel_
+    if kernel.combine == "product" and isinstance(kernel.action, Delta):
+        _check_actions_occur(problem.action_array, tr.actions)
+
+
+def _check_actions_occur(actions: np.ndarray, data_actions: np.ndarray, shown: int = 10) -> None:
+    """Raise :class:`InputError` naming the problem actions absent from ``data_actions``.
+
+    Equality is the delta kernel's: exact, coordinate by coordinate.
+    """
+    seen = np.unique(data_actions, axis=0)
+    occurs = (actions[:, None, :] == seen[None, :, :]).all(axis=2).any(axis=1)
+    if occurs.all():
+        return
+    missing = actions[~occurs].tolist()
+    listed = seen[:shown].tolist()
+    data = str(listed) if len(seen) <= shown else f"{str(listed)[:-1]}, ...] ({len(seen)} distinct)"
+    what = (
+        f"problem action {missing[0]}"
+        if len(missing) == 1
+        else f"problem actions {', '.join(map(str, missing))}"
+    )
+    verb = "never occurs" if len(missing) == 1 else "never occur"
+    raise InputError(
+        f"{what} {verb} in the data's actions {data} (delta action kernel): no transition "
+        "carries any weight for it, so its value would be computed from nothing; remove it "
+        "from the problem's actions or record transitions that take it"
+    )
 
 
 def solve(
@@ -87,7 +135,7 @@ def solve(
     t0 = time.perf_counter()
     if not isinstance(problem, SafetyProblem | ReachAvoidProblem | CostProblem):
         raise InputError(f"unknown problem type {type(problem).__name__}")
-    _check_compatible(problem, cme)
+    _check_compatible(problem, cme, points)
     ambiguity = ambiguity or Nominal()
     bound = ambiguity.bind(cme, problem.action_array)
     tr = cme.transitions_
