@@ -26,6 +26,8 @@ import io
 import math
 import os
 import tempfile
+import zipfile
+import zlib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -181,43 +183,66 @@ def _read_csv(path: Path, wanted: Sequence[str]) -> dict[str, np.ndarray]:
     return {n: np.asarray(v, dtype=np.float64)[:, None] for n, v in data.items()}
 
 
+# what a damaged archive can raise: zipfile and zlib errors, a truncated member, a bad
+# .npy header, an object array (refused: allow_pickle=False), a compression zipfile lacks
+_NPZ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError)
+
+
+def _reason(exc: BaseException) -> str:
+    """An exception's message on one line (never empty)."""
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
 def _read_npz(path: Path, wanted: Sequence[str]) -> dict[str, np.ndarray]:
     try:
-        archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise DataError(f"{path}: cannot read as .npz: {exc}") from exc
-    if not hasattr(archive, "files"):
-        raise DataError(f"{path}: not an .npz archive (a single array); name the arrays")
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    with fh:
+        try:
+            archive = np.load(fh, allow_pickle=False)
+        except _NPZ_ERRORS as exc:
+            raise DataError(f"{path}: cannot read as .npz: {_reason(exc)}") from exc
+        if not hasattr(archive, "files"):
+            raise DataError(f"{path}: not an .npz archive (a single array); name the arrays")
+        with archive:
+            return _npz_columns(path, archive, wanted)
+
+
+def _npz_columns(path: Path, archive, wanted: Sequence[str]) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     rows: int | None = None
-    with archive:
-        for name in wanted:
-            if name not in archive.files:
-                raise DataError(
-                    f"{path}: no array named {name!r}; the archive has {sorted(archive.files)}"
-                )
-            try:
-                arr = np.asarray(archive[name], dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise DataError(f"{path}: array {name!r} is not numeric") from exc
-            if arr.ndim == 1:
-                arr = arr[:, None]
-            if arr.ndim != 2:
-                raise DataError(
-                    f"{path}: array {name!r} must be 1-D (m,) or 2-D (m, k), shape {arr.shape}"
-                )
-            if rows is not None and arr.shape[0] != rows:
-                raise DataError(
-                    f"{path}: array {name!r} has {arr.shape[0]} rows, the others have {rows}"
-                )
-            rows = arr.shape[0]
-            bad = np.argwhere(~np.isfinite(arr))
-            if bad.size:
-                i, j = (int(v) for v in bad[0])
-                raise DataError(
-                    f"{path}: array {name!r}, row {i}, column {j}: non-finite value {arr[i, j]}"
-                )
-            out[name] = arr
+    for name in wanted:
+        if name not in archive.files:
+            raise DataError(
+                f"{path}: no array named {name!r}; the archive has {sorted(archive.files)}"
+            )
+        try:
+            raw = archive[name]
+        except _NPZ_ERRORS as exc:
+            raise DataError(f"{path}: array {name!r} cannot be read: {_reason(exc)}") from exc
+        if not isinstance(raw, np.ndarray) or raw.dtype.kind not in "biuf":
+            what = raw.dtype if isinstance(raw, np.ndarray) else type(raw).__name__
+            raise DataError(f"{path}: array {name!r} holds {what}, expected real numbers")
+        arr = np.asarray(raw, dtype=np.float64)
+        if arr.ndim == 1:
+            arr = arr[:, None]
+        if arr.ndim != 2:
+            raise DataError(
+                f"{path}: array {name!r} must be 1-D (m,) or 2-D (m, k), shape {arr.shape}"
+            )
+        if rows is not None and arr.shape[0] != rows:
+            raise DataError(
+                f"{path}: array {name!r} has {arr.shape[0]} rows, the others have {rows}"
+            )
+        rows = arr.shape[0]
+        bad = np.argwhere(~np.isfinite(arr))
+        if bad.size:
+            i, j = (int(v) for v in bad[0])
+            raise DataError(
+                f"{path}: array {name!r}, row {i}, column {j}: non-finite value {arr[i, j]}"
+            )
+        out[name] = arr
     if not rows:
         raise DataError(f"{path}: the arrays are empty")
     return out
