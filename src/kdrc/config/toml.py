@@ -47,6 +47,8 @@ def parse_config(
         return _ADAPTER.validate_python(doc, context={"base_dir": base, "source": source})
     except ValidationError as exc:
         raise config_error(exc, source or "config") from None
+    except RecursionError:
+        raise ConfigError(f"{source or 'config'}: values nested too deeply") from None
 
 
 def load_config(path: str | os.PathLike) -> Config:
@@ -66,11 +68,13 @@ def load_config(path: str | os.PathLike) -> Config:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
-        doc = tomllib.loads(text.decode("utf-8"))
+        doc = tomllib.loads(text.decode("utf-8-sig"))  # a leading BOM is fine, as in CSV
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a UTF-8 text file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses into nested arrays and inline tables
+        raise ConfigError(f"{path}: invalid TOML: arrays or tables nested too deeply") from None
     return parse_config(doc, base_dir=path.resolve().parent, source=str(path))
 
 
