@@ -7,7 +7,7 @@ DEMO_OUT ?= demo-output
 # pytest-xdist processes for make test (this project's machines have 2 cores)
 TEST_WORKERS ?= 2
 
-.PHONY: demo test lint bench clean venv install-check
+.PHONY: demo test lint bench clean venv install-check fuzz
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,12 @@ test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
+
+# The fuzzed parsers (tests/test_fuzz.py) with the long budget: about 37 000 examples,
+# random (not derandomized), several minutes.  make test runs the same file with a
+# small derandomized budget.
+fuzz: $(STAMP)
+	KDRC_FUZZ=long $(BIN)/python -m pytest -q -p no:cacheprovider tests/test_fuzz.py --hypothesis-show-statistics
 
 # The wheel in a fresh venv without extras, and the command line run as a user would.
 install-check:

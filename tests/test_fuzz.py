@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomli_w
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -47,17 +47,18 @@ from kdrc.io.tables import read_transitions
 
 _PROFILE = os.environ.get("KDRC_FUZZ", "ci")
 _HEALTH = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
-settings.register_profile(
-    "kdrc-fuzz-ci", max_examples=60, deadline=None, derandomize=True, suppress_health_check=_HEALTH
-)
-settings.register_profile(
-    "kdrc-fuzz-long", max_examples=4000, deadline=None, suppress_health_check=_HEALTH
-)
-if _PROFILE not in ("ci", "long"):
-    raise RuntimeError(f"KDRC_FUZZ={_PROFILE!r}: expected 'long' or unset")
+# examples per test: (the parser tests, the CLI test, which solves tiny problems)
+_BUDGETS = {"ci": (300, 16), "long": (12_000, 400)}
+if _PROFILE not in _BUDGETS:
+    raise RuntimeError(f"KDRC_FUZZ={_PROFILE!r}: expected one of {sorted(_BUDGETS)} or unset")
+for _name, (_n, _n_cli) in _BUDGETS.items():
+    # ci: derandomized (the same examples on every run, no example database); long: random
+    _kw = {"derandomize": True, "database": None} if _name == "ci" else {}
+    _base = {"deadline": None, "suppress_health_check": _HEALTH, **_kw}
+    settings.register_profile(f"kdrc-fuzz-{_name}", max_examples=_n, **_base)
+    settings.register_profile(f"kdrc-fuzz-{_name}-cli", max_examples=_n_cli, **_base)
 FUZZ = settings.get_profile(f"kdrc-fuzz-{_PROFILE}")
-# the CLI solves (tiny ones) cost more per example: a smaller share of the budget
-FUZZ_CLI = settings(FUZZ, max_examples=max(20, FUZZ.max_examples // 8))
+FUZZ_CLI = settings.get_profile(f"kdrc-fuzz-{_PROFILE}-cli")
 
 _EXAMPLE_TIMEOUT_S = 120
 
@@ -466,8 +467,10 @@ def toml_inputs(draw, data_path: str = "data.csv"):
         put(v)
     text = tomli_w.dumps(doc)
     if mutation == "deep":
-        depth = draw(st.sampled_from([50, 500, 5000, 50000]))
-        text += _deep(depth, draw(st.sampled_from(["array", "inline", "table"])))
+        kind = draw(st.sampled_from(["array", "inline", "table"]))
+        # tomllib takes time quadratic in a dotted header's length: keep those shorter
+        depths = [50, 500, 5000] if kind == "table" else [50, 500, 5000, 50000]
+        text += _deep(draw(st.sampled_from(depths)), kind)
     elif mutation == "duplicate-key":
         lines = [ln for ln in text.splitlines(keepends=True) if "=" in ln or ln.startswith("[")]
         text += draw(st.sampled_from(lines)) if lines else "x = 1\n"
@@ -530,7 +533,9 @@ def _read(data: bytes, suffix: str, state, action, nxt):
             except KdrcError as exc:
                 _one_line(exc)
                 assert isinstance(exc, DataError), type(exc)
+                event("DataError")
                 return None
+            event("read")
     return tr
 
 
@@ -590,7 +595,9 @@ def _load(data: bytes) -> Config | None:
             except KdrcError as exc:
                 _one_line(exc)
                 assert isinstance(exc, ConfigError), type(exc)
+                event("ConfigError")
                 return None
+            event("loaded")
             # round trip: the written form reads back to the same config
             again = parse_config(tomllib.loads(config_to_toml(cfg)), base_dir=d, source=str(path))
             assert config_to_dict(again) == config_to_dict(cfg)
@@ -641,6 +648,7 @@ def test_cli_solve(inp):
                 app, ["solve", str(Path(d) / "problem.toml"), "--out", str(Path(d) / "out"), "-q"]
             )
         assert "Traceback" not in res.output, res.output
+        event(f"{which}: exit {res.exit_code}")
         if res.exit_code == 0:
             assert (Path(d) / "out" / "result.npz").is_file()
             return
@@ -654,10 +662,13 @@ def test_cli_solve(inp):
 # ----------------------------------------------------------------------- regressions
 
 
-@pytest.mark.parametrize("kind", ["array", "inline", "table"])
-def test_deeply_nested_toml_is_a_config_error(tmp_path, kind):
+@pytest.mark.parametrize(
+    ("kind", "depth"), [("array", 100_000), ("inline", 100_000), ("table", 5000)]
+)
+def test_deeply_nested_toml_is_a_config_error(tmp_path, kind, depth):
+    """Found by the fuzzing: nested arrays or inline tables raised RecursionError."""
     path = tmp_path / "problem.toml"
-    path.write_text(_deep(100_000, kind))
+    path.write_text(_deep(depth, kind))
     with pytest.raises(ConfigError) as info:
         load_config(path)
     _one_line(info.value)
