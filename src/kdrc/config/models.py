@@ -85,8 +85,11 @@ def _ctx(info: ValidationInfo) -> Mapping:
 
 # ----------------------------------------------------------------- value types
 
-PositiveInt = Annotated[int, Strict(), Field(ge=1)]
-NonNegativeInt = Annotated[int, Strict(), Field(ge=0)]
+# counts and sizes go to numpy: an integer past int64 (TOML allows any) would raise a
+# TypeError or OverflowError there, so it is refused here
+_INT64_MAX = 2**63 - 1
+PositiveInt = Annotated[int, Strict(), Field(ge=1, le=_INT64_MAX)]
+NonNegativeInt = Annotated[int, Strict(), Field(ge=0, le=_INT64_MAX)]
 Vector = Annotated[tuple[Float, ...], Field(min_length=1), list_of("numbers")]
 
 
