@@ -604,8 +604,26 @@ def _load(data: bytes) -> Config | None:
             return cfg
 
 
+def _huge_horizon() -> bytes:
+    """Found by the long fuzz run: horizon = 10**30 raised a TypeError (numpy's
+    isfinite on an integer past int64) from the problem's checks."""
+    doc = {
+        "data": {"path": "data.csv", "state": ["x"], "action": ["a"]},
+        "problem": {
+            "type": "safety",
+            "horizon": 10**30,
+            "actions": [[0.0], [1.0]],
+            "safe_set": {"lower": [0.0], "upper": [1.0]},
+        },
+    }
+    return tomli_w.dumps(doc).encode()
+
+
 @FUZZ
 @given(toml_inputs())
+@example(_huge_horizon())
+@example(b"\xef\xbb\xbf" + _huge_horizon().replace(b"\n", b"\r\n"))
+@example(_deep(5000, "array").encode())
 def test_load_config(data):
     _load(data)
 
@@ -704,3 +722,29 @@ def test_toml_with_a_bom_reads_like_one_without(tmp_path):
     (tmp_path / "bom.toml").write_bytes(b"\xef\xbb\xbf" + text.replace(b"\n", b"\r\n"))
     plain, bom = load_config(tmp_path / "plain.toml"), load_config(tmp_path / "bom.toml")
     assert config_to_dict(plain) == config_to_dict(bom)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("horizon", 10**30), ("horizon", 2**63), ("grid", 2**64), ("seed", 10**20)],
+)
+def test_integers_past_int64_are_a_config_error(tmp_path, key, value):
+    """TOML integers have no size limit; a count past int64 is refused where it is read."""
+    doc = {
+        "data": {"path": "data.csv", "state": ["x"], "action": ["a"]},
+        "problem": {
+            "type": "safety",
+            "horizon": value if key == "horizon" else 1,
+            "actions": [[0.0], [1.0]],
+            "safe_set": {"lower": [0.0], "upper": [1.0]},
+        },
+    }
+    if key == "grid":
+        doc["output"] = {"grid": {"lower": [0.0], "upper": [1.0], "points": [value]}}
+    if key == "seed":
+        doc["embedding"] = {"seed": value}
+    path = tmp_path / "problem.toml"
+    path.write_text(tomli_w.dumps(doc))
+    with pytest.raises(ConfigError, match="<= 9223372036854775807") as info:
+        load_config(path)
+    _one_line(info.value)
