@@ -147,10 +147,17 @@ def test_bad_action_sets(actions, error, match):
         SafetyProblem(horizon=2, actions=actions, safe_set=Box(0, 1))
 
 
-@pytest.mark.parametrize("horizon", [0, -1, 1.5, True, "3", None, float("nan"), float("inf")])
+@pytest.mark.parametrize(
+    "horizon", [0, -1, 1.5, True, "3", None, float("nan"), float("inf"), -(10**30)]
+)
 def test_bad_horizons(horizon):
     with pytest.raises(InputError, match=r"horizon must be an integer >= 1 \(number"):
         SafetyProblem(horizon=horizon, actions=[0.0], safe_set=Box(0, 1))
+
+
+def test_a_huge_integer_horizon_is_an_int_here():
+    # the resource guards, not the problem, refuse what cannot be solved
+    assert SafetyProblem(horizon=10**30, actions=[0.0], safe_set=Box(0, 1)).horizon == 10**30
 
 
 def test_integral_float_horizon_is_an_int():

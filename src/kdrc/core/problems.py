@@ -18,6 +18,7 @@ Horizon convention (used everywhere in kdrc): ``horizon = N`` counts
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import ClassVar, Literal
@@ -100,7 +101,9 @@ def _actions(actions) -> tuple[tuple[float, ...], ...]:
 
 def _horizon(h) -> int:
     ok = isinstance(h, int | np.integer | float | np.floating) and not isinstance(h, bool)
-    if not ok or not np.isfinite(h) or int(h) != h or int(h) < 1:
+    if ok and isinstance(h, float | np.floating):
+        ok = math.isfinite(h)
+    if not ok or int(h) != h or int(h) < 1:
         raise InputError(f"horizon must be an integer >= 1 (number of transitions), got {h!r}")
     return int(h)
 
