@@ -116,3 +116,23 @@ def test_bad_kernel_input():
         Gaussian(1.0).matrix(np.array([[np.nan]]), np.zeros((1, 1)))
     with pytest.raises(InputError, match="combine"):
         StateActionKernel(Gaussian(1.0), Delta(), "max")
+
+
+@pytest.mark.parametrize("ls", [1e-300, 1e300, (1.0, 1e-200)])
+def test_length_scales_whose_inverse_square_leaves_float64_are_refused(ls):
+    # a Laplacian with length_scale 1e-300 had 1 / ls² = inf and 0 · inf = nan kernel values
+    for make in (Laplacian, Matern32, Matern52, Gaussian.from_length_scale):
+        with pytest.raises(InputError, match=r"length_scale must lie in \[1e-150, 1e\+150\]"):
+            make(ls)
+
+
+def test_distances_past_float64_give_kernel_zero_without_a_warning():
+    import warnings
+
+    X = np.array([[0.0], [1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warning may escape
+        K = Gaussian(1e308).matrix(X, X)
+        L = Laplacian(1e-150).matrix(X, X)
+    np.testing.assert_array_equal(K, np.eye(2))
+    np.testing.assert_array_equal(L, np.eye(2))

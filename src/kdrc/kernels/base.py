@@ -39,6 +39,11 @@ class Kernel(Protocol):
         ...
 
 
+#: Length scales of the stationary kernels (Laplacian, Matérn): 1 / length_scale² is
+#: finite and nonzero in float64 throughout this range.
+LENGTH_SCALE_RANGE = (1e-150, 1e150)
+
+
 def _params(value: float | Sequence[float], name: str) -> float | tuple[float, ...]:
     if np.ndim(value) == 0:
         v = float(value)
@@ -49,6 +54,18 @@ def _params(value: float | Sequence[float], name: str) -> float | tuple[float, .
     if not vals or any((not np.isfinite(v)) or v <= 0 for v in vals):
         raise InputError(f"kernel parameter {name} must be > 0 in every dimension, got {value!r}")
     return vals
+
+
+def _length_scales(value: float | Sequence[float]) -> float | tuple[float, ...]:
+    """Validated length scales: > 0 and within :data:`LENGTH_SCALE_RANGE`."""
+    ls = _params(value, "length_scale")
+    lo, hi = LENGTH_SCALE_RANGE
+    if any(not lo <= v <= hi for v in np.atleast_1d(ls)):
+        raise InputError(
+            f"kernel parameter length_scale must lie in [{lo:.0e}, {hi:.0e}], got {value!r}: "
+            "beyond it 1 / length_scale² over- or underflows float64 (rescale the data instead)"
+        )
+    return ls
 
 
 def _param_dim(value: float | tuple[float, ...]) -> int | None:
@@ -68,18 +85,21 @@ def sq_dist(X: np.ndarray, Y: np.ndarray, scale: float | tuple[float, ...] = 1.0
     the norm expansion with clipping at zero for larger d.
     """
     s = np.broadcast_to(np.asarray(scale, dtype=float), (X.shape[1],))
-    if X.shape[1] <= 8:
-        out = np.zeros((X.shape[0], Y.shape[0]))
-        for d in range(X.shape[1]):
-            diff = X[:, d, None] - Y[None, :, d]
-            diff *= diff
-            if s[d] != 1.0:
-                diff *= s[d]
-            out += diff
-        return out
-    r = np.sqrt(s)
-    Xs, Ys = X * r, Y * r
-    out = (Xs**2).sum(1)[:, None] + (Ys**2).sum(1)[None, :] - 2.0 * Xs @ Ys.T
+    # a weighted distance too large for float64 is inf, and its kernel value the right
+    # limit, 0: no overflow warning for it (scales are finite and > 0, so no 0 · inf)
+    with np.errstate(over="ignore"):
+        if X.shape[1] <= 8:
+            out = np.zeros((X.shape[0], Y.shape[0]))
+            for d in range(X.shape[1]):
+                diff = X[:, d, None] - Y[None, :, d]
+                diff *= diff
+                if s[d] != 1.0:
+                    diff *= s[d]
+                out += diff
+            return out
+        r = np.sqrt(s)
+        Xs, Ys = X * r, Y * r
+        out = (Xs**2).sum(1)[:, None] + (Ys**2).sum(1)[None, :] - 2.0 * Xs @ Ys.T
     return np.maximum(out, 0.0, out=out)
 
 
@@ -102,7 +122,7 @@ class Gaussian:
     @classmethod
     def from_length_scale(cls, length_scale: float | Sequence[float]) -> Gaussian:
         """Gaussian kernel with ``gamma = 1 / (2 length_scale^2)``."""
-        ls = np.asarray(_params(length_scale, "length_scale"), dtype=float)
+        ls = np.asarray(_length_scales(length_scale), dtype=float)
         g = 1.0 / (2.0 * ls**2)
         return cls(float(g) if g.ndim == 0 else tuple(g.tolist()))
 
@@ -123,7 +143,7 @@ class _Stationary:
     length_scale: float | tuple[float, ...] = 1.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "length_scale", _params(self.length_scale, "length_scale"))
+        object.__setattr__(self, "length_scale", _length_scales(self.length_scale))
 
     @property
     def dim(self) -> int | None:
