@@ -178,16 +178,18 @@ def test_cli_refuses_an_action_the_data_never_took(tmp_path):
     assert res.exit_code == 0, res.output
 
 
-def test_cli_output_points_beyond_the_limit_are_refused(tmp_path):
+@pytest.mark.parametrize("lo, hi", [("1e200", "1e201"), ("-1e308", "1e308")])
+def test_cli_output_grid_beyond_the_limit_is_refused(tmp_path, lo, hi):
+    # refused by the problem file's schema, before np.linspace could overflow
     _csv(tmp_path / "d.csv", *_columns())
     problem = tmp_path / "problem.toml"
     problem.write_text(
         PROBLEM.format(data="d.csv", actions="[[0.0], [1.0]]").replace(
-            "lower = [18.0], upper = [23.0]", "lower = [1e200], upper = [1e201]"
+            "lower = [18.0], upper = [23.0]", f"lower = [{lo}], upper = [{hi}]"
         )
     )
     res = CliRunner().invoke(app, ["solve", str(problem), "--out", str(tmp_path / "o"), "--quiet"])
-    _assert_one_line_error(res, "output points column 'temp'", "1e+200")
+    _assert_one_line_error(res, "output.grid: lower[0]", "too large in magnitude")
 
 
 def test_cli_duplicate_transitions_solve_quietly(tmp_path):

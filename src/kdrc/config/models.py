@@ -47,6 +47,7 @@ from kdrc.config.specs import (
 from kdrc.core.errors import ConfigError, KdrcError
 from kdrc.core.problems import Box, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
 from kdrc.core.transitions import Transitions
+from kdrc.core.validation import MAX_MAGNITUDE
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.embedding.rkhs import RKHSNorm
 from kdrc.embedding.selection import default_state_kernel
@@ -469,6 +470,12 @@ class GridConfig(Section):
         for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=False)):
             if lo > hi:
                 raise fail(f"lower[{i}] = {lo} > upper[{i}] = {hi}")
+            for name, v in (("lower", lo), ("upper", hi)):
+                if abs(v) > MAX_MAGNITUDE:  # as for the data: squared distances would overflow
+                    raise fail(
+                        f"{name}[{i}] = {v:.6g} is too large in magnitude: |value| <= "
+                        f"{MAX_MAGNITUDE:.0e} is accepted; rescale the states"
+                    )
         return self
 
     def array(self) -> np.ndarray:
