@@ -53,15 +53,9 @@ def _check_problem_dims(problem, state_dim: int, action_dim: int) -> None:
 
 def _backup(problem, cont_values, terms, policy, k, X, acts):
     """One Bellman backup on the grid from the continuation values (cells, M): the
-    optimal action (or the given policy's) and the new values, by the problem's own
-    semantics (:mod:`kdrc.core.problems`)."""
-    q = problem.q_values(cont_values, terms)
-    if policy is None:
-        best, j = problem.best(q)
-    else:
-        j = _action_indices(policy, k, X, acts)
-        best = q[np.arange(q.shape[0]), j]
-    return problem.stage_values(best, terms), j
+    new values and the optimal action (or the given policy's)."""
+    j = None if policy is None else _action_indices(policy, k, X, acts)
+    return _grid_value(problem, cont_values, terms, j)
 
 
 def _checked_terms(problem, X: np.ndarray):
@@ -73,12 +67,16 @@ def _checked_terms(problem, X: np.ndarray):
     return terms
 
 
-def _grid_value(problem, cont_values, terms, j=None) -> np.ndarray:
-    """Values at states from their continuation values (n, M): the best action's, or the
-    action ``j`` (n,) of an evaluated policy."""
+def _grid_value(problem, cont_values, terms, j=None) -> tuple[np.ndarray, np.ndarray]:
+    """Values at states from their continuation values (n, M), by the problem's own
+    semantics (:mod:`kdrc.core.problems`), and the action index (n,) they take: the best
+    action's, or the given ``j`` (an evaluated policy's)."""
     q = problem.q_values(cont_values, terms)
-    best = problem.best(q)[0] if j is None else q[np.arange(q.shape[0]), j]
-    return problem.stage_values(best, terms)
+    if j is None:
+        best, j = problem.best(q)
+    else:
+        best = q[np.arange(q.shape[0]), j]
+    return problem.stage_values(best, terms), j
 
 
 def _action_indices(

@@ -150,7 +150,7 @@ class GridDPResult:
         x = X[:, 0]
         Q = _interp(x, self.centres, self.continuation[k])  # (M, n)
         j = self.policy_index[k, self.cell_index(X)] if self.evaluated else None
-        return _grid_value(prob, Q.T, terms, j)
+        return _grid_value(prob, Q.T, terms, j)[0]
 
 
 def _interp(x: np.ndarray, centres: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -183,7 +183,7 @@ class GridDPNDResult:
             return terms.terminal
         Q = self.continuation(X, k)
         j = self.policy_index[k].reshape(-1)[self.cell_index(X)] if self.evaluated else None
-        return _grid_value(prob, Q, terms, j)
+        return _grid_value(prob, Q, terms, j)[0]
 
 
 def _check_covered_nd(problem, kind: str, lo: np.ndarray, hi: np.ndarray) -> None:
