@@ -204,13 +204,8 @@ def csv_inputs(draw):
         buf = io.StringIO()
         csv.writer(buf, lineterminator=newline).writerows([header, *rows])
         data = buf.getvalue().encode("utf-8")
-    elif mutation == "truncate":
-        data = data[: draw(st.integers(0, len(data)))]
-    elif mutation == "random-bytes":
-        data = draw(st.binary(max_size=200))
-    elif mutation == "splice-bytes":
-        at = draw(st.integers(0, len(data)))
-        data = data[:at] + draw(st.binary(min_size=1, max_size=8)) + data[at:]
+    elif mutation in _BYTE_DAMAGE:
+        data = _damage(draw, data, mutation)
     elif mutation == "empty":
         data = draw(st.sampled_from([b"", b"\n", b"\r\n\r\n", b"\xef\xbb\xbf", b" , ,\n"]))
     elif mutation == "header-only":
@@ -222,6 +217,20 @@ def csv_inputs(draw):
     elif mutation == "missing-column":
         state = [*state[:-1], state[-1] + "_absent"]
     return data, state, action, nxt
+
+
+#: The byte-level damage the text formats (CSV, TOML) share.
+_BYTE_DAMAGE = ("truncate", "random-bytes", "splice-bytes")
+
+
+def _damage(draw, data: bytes, mutation: str) -> bytes:
+    """``data`` cut short, replaced by random bytes, or with random bytes spliced in."""
+    if mutation == "truncate":
+        return data[: draw(st.integers(0, len(data)))]
+    if mutation == "random-bytes":
+        return draw(st.binary(max_size=200))
+    at = draw(st.integers(0, len(data)))
+    return data[:at] + draw(st.binary(min_size=1, max_size=8)) + data[at:]
 
 
 def _npz_bytes(arrays: dict) -> bytes:
@@ -475,13 +484,8 @@ def toml_inputs(draw, data_path: str = "data.csv"):
         lines = [ln for ln in text.splitlines(keepends=True) if "=" in ln or ln.startswith("[")]
         text += draw(st.sampled_from(lines)) if lines else "x = 1\n"
     data = text.encode("utf-8")
-    if mutation == "truncate":
-        data = data[: draw(st.integers(0, len(data)))]
-    elif mutation == "random-bytes":
-        data = draw(st.binary(max_size=200))
-    elif mutation == "splice-bytes":
-        at = draw(st.integers(0, len(data)))
-        data = data[:at] + draw(st.binary(min_size=1, max_size=8)) + data[at:]
+    if mutation in _BYTE_DAMAGE:
+        data = _damage(draw, data, mutation)
     elif mutation == "bom":
         data = b"\xef\xbb\xbf" + data
     elif mutation == "crlf":
