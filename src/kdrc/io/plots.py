@@ -104,15 +104,6 @@ def _check_points(result) -> int:
     return P.shape[1]
 
 
-def _radius_index(result, radius: float | None) -> int:
-    if radius is None:
-        return 0
-    hits = [i for i, r in enumerate(result.radii) if np.isclose(r, radius)]
-    if not hits:
-        raise InputError(f"radius {radius} was not solved; solved radii: {list(result.radii)}")
-    return hits[0]
-
-
 def _is_grid_2d(P: np.ndarray) -> bool:
     """Whether 2-D points are exactly a tensor grid (each pair of axis values once)."""
     xs, ys = np.unique(P[:, 0]), np.unique(P[:, 1])
@@ -175,7 +166,7 @@ def plot_values(
         if legend:
             ax.legend(loc="best", fontsize="small")
     else:
-        i = _radius_index(result, radius)
+        i = result._radius_index(radius, None)
         z = result.values[i, stage]
         if _is_grid_2d(P):
             xs, ys, Z = _grid_2d(P, z)
@@ -219,7 +210,7 @@ def plot_policy(result, ax=None, *, radius: float | None = None, stage: int = 0,
 
     d = _check_points(result)
     ax = _axes(ax)
-    i = _radius_index(result, radius)
+    i = result._radius_index(radius, None)
     pol = result.policy_index[i]  # (N, G)
     M = result.problem.action_array.shape[0]
     colors = [f"C{j % 10}" for j in range(M)]
