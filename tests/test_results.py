@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -27,10 +28,11 @@ from kdrc import (
     save_result,
     solve,
 )
-from kdrc.control.store import OWN_FILES, values_table
+from kdrc.control.store import OWN_FILES, values_csv_chunks, values_table
 from kdrc.core.errors import ResultError
 from kdrc.io.folders import MANIFEST
 from kdrc.io.plots import new_figure, plot_policy, plot_values
+from kdrc.io.tables import table_csv
 
 GRID = np.linspace(18.0, 23.0, 15)[:, None]
 PROBLEM = SafetyProblem(horizon=6, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
@@ -412,3 +414,17 @@ def test_scattered_two_dimensional_points_are_plotted(tmp_path):
     d = save_result(res, tmp_path / "scattered")
     assert {"value_function.png", "policy.png"} <= set(_files(d))
     assert load_result(d) == res
+
+
+def test_values_csv_is_written_block_by_block_as_the_row_table(result, tmp_path):
+    # the fast writer formats each point, action and value once; its text must be the
+    # row-by-row reference table's, byte for byte (NaN as an empty cell included)
+    text = "".join(values_csv_chunks(result))
+    assert text == table_csv(*values_table(result))
+    values = result.values.copy()
+    values[0, 0, 0] = np.nan
+    values[-1, -1, -1] = 5e-324
+    odd = dataclasses.replace(result, values=values)
+    assert "".join(values_csv_chunks(odd)) == table_csv(*values_table(odd))
+    d = save_result(result, tmp_path / "r")
+    assert (d / "values.csv").read_text() == text

@@ -43,7 +43,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +66,13 @@ from kdrc.core.provenance import run_metadata
 from kdrc.core.transitions import Transitions
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.io.folders import MANIFEST, Staging, json_text, jsonable
-from kdrc.io.tables import atomic_write_text, file_sha256, table_csv, write_transitions_csv
+from kdrc.io.tables import (
+    atomic_write_chunks,
+    atomic_write_text,
+    file_sha256,
+    table_csv,
+    write_transitions_csv,
+)
 from kdrc.kernels.base import kernel_from_dict, kernel_to_dict
 
 __all__ = [
@@ -74,6 +80,7 @@ __all__ = [
     "read_result",
     "results_equal",
     "save_result",
+    "values_csv_chunks",
     "values_table",
 ]
 
@@ -124,6 +131,46 @@ def values_table(result) -> tuple[list[str], list[list]]:
                     ]
                 )
     return header, rows
+
+
+def _cells(column: np.ndarray) -> list[str]:
+    """CSV cells of a 1-D array, as :func:`kdrc.io.tables.table_csv` writes them
+    (floats by ``repr``, so they read back exactly; NaN as an empty cell)."""
+    if column.dtype.kind in "iub":
+        return [str(int(v)) for v in column.tolist()]
+    return ["" if v != v else repr(v) for v in column.astype(float).tolist()]
+
+
+def values_csv_chunks(result) -> Iterator[str]:
+    """The text of ``values.csv`` in pieces, one (radius, stage) block of rows at a time.
+
+    The same text as ``table_csv(*values_table(result))``, but each point's and each
+    action's cells are formatted once and each value once, not cell by cell: about
+    ten times faster, and the memory of one block (a horizon of 10⁵ writes 10⁷ rows).
+    """
+    tr = result.cme.transitions_
+    acts = np.asarray(result.problem.action_array)
+    header = ["radius", "stage", *tr.state_names, "value", *tr.action_names]
+    yield table_csv(header, [])
+    R, N1, G = result.values.shape
+    P = np.asarray(result.points).reshape(G, -1)
+    points = [",".join(c) for c in zip(*(_cells(P[:, j]) for j in range(P.shape[1])), strict=True)]
+    if G and not P.shape[1]:
+        points = [""] * G
+    actions = [",".join(_cells(row)) for row in acts]
+    empty = "," * max(acts.shape[1] - 1, 0)
+    radii = _cells(np.asarray(result.radii, dtype=float))
+    for r in range(R):
+        for k in range(N1):
+            head = f"{radii[r]},{k},"
+            values = _cells(result.values[r, k])
+            if k < N1 - 1:
+                tail = [actions[i] for i in result.policy_index[r, k].tolist()]
+            else:
+                tail = [empty] * G
+            yield "".join(
+                f"{head}{p},{v},{a}\n" for p, v, a in zip(points, values, tail, strict=True)
+            )
 
 
 def _embedding_info(cme) -> dict:
@@ -214,8 +261,7 @@ def save_result(
             )
         cfg_dict = config_to_dict(resolved, relative_to=tmp)
 
-        header, rows = values_table(result)
-        atomic_write_text(tmp / "values.csv", table_csv(header, rows))
+        atomic_write_chunks(tmp / "values.csv", values_csv_chunks(result))
         files.append("values.csv")
 
         spec = {

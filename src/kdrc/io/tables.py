@@ -39,6 +39,7 @@ from kdrc.core.validation import MAX_MAGNITUDE, check_spread
 
 __all__ = [
     "atomic_write_bytes",
+    "atomic_write_chunks",
     "atomic_write_text",
     "file_sha256",
     "read_transitions",
@@ -318,12 +319,25 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         The destination cannot be written (missing or read-only folder, a
         path through a file, ...).
     """
+    return atomic_write_chunks(path, (data,))
+
+
+def atomic_write_chunks(path: str | os.PathLike, chunks: Iterable[bytes | str]) -> Path:
+    """Write the concatenation of ``chunks`` (bytes, or text as UTF-8) to ``path``
+    atomically: a large file is written piece by piece, never held whole in memory.
+
+    Raises
+    ------
+    ResultError
+        The destination cannot be written (see :func:`atomic_write_bytes`).
+    """
     path = Path(path)
     tmp: str | None = None
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            for chunk in chunks:
+                fh.write(chunk.encode("utf-8") if isinstance(chunk, str) else chunk)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
