@@ -344,3 +344,33 @@ def test_save_result_figures(tmp_path, safety):
     assert names == ["value_function.png", "policy.png"]
     for n in names:
         assert (tmp_path / n).read_bytes().startswith(b"\x89PNG")
+
+
+def test_unbounded_sets_are_drawn_over_the_points_without_warnings(cme, results_2d):
+    # a safe set of ±1e308 (or one side unbounded) once made matplotlib overflow in its
+    # transforms (RuntimeWarnings) and squash the curves; it is clipped to the window
+    # of the points (their span, 5 % wider), and edges that clipping made are not drawn
+    import warnings
+
+    wide = SafetyProblem(horizon=2, actions=ACTIONS, safe_set=Box((-1e308,), (20.0,)))
+    one_d = solve(wide, cme, MMDBall((0.0,)), points=POINTS)
+    grid, _ = results_2d
+    di = SafetyProblem(
+        horizon=2, actions=grid.problem.actions, safe_set=Box((-1e308, -0.5), (1e308, 1e308))
+    )
+    two_d = solve(di, grid.cme, MMDBall((0.0,)), points=grid.points)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, ax = new_figure()
+        plot_values(one_d, ax=ax)
+        assert _spans(ax) == [(18.3, 20.0, "safe set S")]  # 18.5 - 0.05 * 4
+        assert ax.get_xlim()[0] > 18.0
+        _, ax = new_figure()
+        plot_policy(one_d, ax=ax)
+        assert [line.get_ydata()[0] for line in ax.lines] == [20.0]  # only the real bound
+        _, ax = new_figure()
+        plot_values(two_d, ax=ax)
+        edges = [(tuple(ln.get_xdata()), tuple(ln.get_ydata())) for ln in ax.lines]
+        assert edges == [((-1.1, 1.1), (-0.5, -0.5))]  # the one finite edge, y = -0.5
+        assert not [p for p in ax.patches if isinstance(p, Rectangle)]
+        assert ax.get_ylim()[1] < 2.0

@@ -68,24 +68,59 @@ def _axes(ax):
     return plt.subplots(layout="constrained")[1]
 
 
-def _shade(ax, problem, dim: int = 0) -> None:
-    for name, style, label in (
-        ("safe_set", _SAFE, "safe set S"),
-        ("target", _TARGET, "target T"),
-    ):
+def _window(points, dim: int) -> tuple[float, float]:
+    """The span of the plotted points along ``dim``, widened by 5 % on each side (by
+    0.5, or 5 % of the magnitude, when the points do not spread)."""
+    x = np.asarray(points, dtype=float).reshape(len(points), -1)[:, dim]
+    lo, hi = float(x.min()), float(x.max())
+    pad = 0.05 * (hi - lo) if hi > lo else max(0.05 * abs(lo), 0.5)
+    return lo - pad, hi + pad
+
+
+def _clipped(s, dim: int, points) -> tuple[float, float] | None:
+    """A set's interval along ``dim``, clipped to the window of the points: a set
+    of ±1e308 is drawn over the plot, not at its own (overflowing) scale.  ``None``
+    when it misses the window."""
+    lo, hi = _window(points, dim)
+    a, b = max(float(s.lower[dim]), lo), min(float(s.upper[dim]), hi)
+    return (a, b) if a < b else None
+
+
+def _boxes(problem, names):
+    for name in names:
         s = getattr(problem, name, None)
         if s is not None and hasattr(s, "lower"):
-            ax.axvspan(s.lower[dim], s.upper[dim], label=label, zorder=0, lw=0, **style)
+            yield name, s
 
 
-def _outline(ax, problem) -> None:
+def _shade(ax, problem, points, dim: int = 0) -> None:
+    styles = {"safe_set": (_SAFE, "safe set S"), "target": (_TARGET, "target T")}
+    for name, s in _boxes(problem, styles):
+        span = _clipped(s, dim, points)
+        if span is not None:
+            style, label = styles[name]
+            ax.axvspan(*span, label=label, zorder=0, lw=0, **style)
+
+
+def _outline(ax, problem, points) -> None:
+    """The edges of the safe set (and target) that lie in the window of the points;
+    an edge a set's clipping made (an unbounded side) is not drawn."""
     from matplotlib.patches import Rectangle
 
-    for name, color in (("safe_set", "tab:green"), ("target", "tab:orange")):
-        s = getattr(problem, name, None)
-        if s is not None and hasattr(s, "lower"):
-            (x0, y0), (x1, y1) = s.lower, s.upper
-            ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec=color, lw=2))
+    colors = {"safe_set": "tab:green", "target": "tab:orange"}
+    for name, s in _boxes(problem, colors):
+        x, y = _clipped(s, 0, points), _clipped(s, 1, points)
+        if x is None or y is None:
+            continue
+        if x == (s.lower[0], s.upper[0]) and y == (s.lower[1], s.upper[1]):
+            w, h = x[1] - x[0], y[1] - y[0]
+            ax.add_patch(Rectangle((x[0], y[0]), w, h, fill=False, ec=colors[name], lw=2))
+            continue
+        for k, (own_x, own_y) in enumerate(((s.lower[0], s.lower[1]), (s.upper[0], s.upper[1]))):
+            if own_x == x[k]:  # the vertical edge at this end of x is the set's own
+                ax.plot([x[k], x[k]], y, color=colors[name], lw=2)
+            if own_y == y[k]:
+                ax.plot(x, [y[k], y[k]], color=colors[name], lw=2)
 
 
 def _value_label(problem) -> str:
@@ -156,7 +191,7 @@ def plot_values(
     P = np.asarray(result.points)
     if d == 1:
         if shade:
-            _shade(ax, result.problem)
+            _shade(ax, result.problem, P)
         x = P[:, 0]
         order = np.argsort(x)
         for i, r in enumerate(result.radii):
@@ -175,7 +210,7 @@ def plot_values(
             mesh = ax.scatter(P[:, 0], P[:, 1], c=z, s=18, cmap="viridis", edgecolors="none")
         ax.figure.colorbar(mesh, ax=ax, label=_value_label(result.problem))
         if shade:
-            _outline(ax, result.problem)
+            _outline(ax, result.problem, P)
         ax.set_xlabel(tr.state_names[0])
         ax.set_ylabel(tr.state_names[1])
         title = title or f"ε = {result.radii[i]:g}"
@@ -225,14 +260,14 @@ def plot_policy(result, ax=None, *, radius: float | None = None, stage: int = 0,
         ax.pcolormesh(stages, x[order], pol[:, order].T, cmap=cmap, norm=norm, shading="nearest")
         ax.set_xlabel("stage")
         ax.set_ylabel(tr.state_names[0])
-        _hlines(ax, result.problem)
+        _hlines(ax, result.problem, P)
     else:
         if _is_grid_2d(P):
             xs, ys, Z = _grid_2d(P, pol[stage])
             ax.pcolormesh(xs, ys, Z, cmap=cmap, norm=norm, shading="nearest")
         else:  # scattered output points
             ax.scatter(P[:, 0], P[:, 1], c=pol[stage], s=18, cmap=cmap, norm=norm)
-        _outline(ax, result.problem)
+        _outline(ax, result.problem, P)
         ax.set_xlabel(tr.state_names[0])
         ax.set_ylabel(tr.state_names[1])
     handles = [
@@ -243,11 +278,13 @@ def plot_policy(result, ax=None, *, radius: float | None = None, stage: int = 0,
     return ax
 
 
-def _hlines(ax, problem) -> None:
+def _hlines(ax, problem, points) -> None:
     s = getattr(problem, "safe_set", None)
     if s is not None and hasattr(s, "lower"):
+        lo, hi = _window(points, 0)
         for v in (s.lower[0], s.upper[0]):
-            ax.axhline(v, color="k", lw=1, ls="--")
+            if lo <= v <= hi:  # a bound off the plot would stretch its axis
+                ax.axhline(v, color="k", lw=1, ls="--")
 
 
 def save_result_figures(result, directory: str | os.PathLike) -> list[str]:
@@ -345,7 +382,7 @@ def plot_validation(
     fig, axes = new_figure(R, size=(5.2 * R, 4.2))
     axes = np.atleast_1d(axes)
     for i, ax in enumerate(axes):
-        _shade(ax, problem)
+        _shade(ax, problem, np.asarray(grid).reshape(len(grid), -1))
         ax.plot(grid, computed[i], marker="o", ms=3, label="computed (kernel DP)")
         m = mc[i]
         yerr = np.vstack([m.estimate - m.lower, m.upper - m.estimate])
