@@ -10,6 +10,9 @@ import pytest
 from typer.testing import CliRunner
 
 from cli_issue_problem_file import EXAMPLE
+from kdrc.ambiguity.base import stage_flops
+from kdrc.ambiguity.mmd_ball import MMDBall
+from kdrc.ambiguity.mmd_support import EXACT_FLOPS, PATH_FLOPS, MMDSupport
 from kdrc.cli.app import app
 from kdrc.control import dp
 from kdrc.core import resources
@@ -83,6 +86,36 @@ def test_dp_estimate_by_hand():
     held = (N + 1) * n * R + N * G * R + 2 * (N + 1) * G * R
     assert other.bytes == 2 * 8 * held + 8 * n * m + 8 * 8 * n * M * R
     assert other.flops == pytest.approx(N * (2.0 * n * m * R + 2.0 * m * m * R) + 20 * n * m)
+
+
+def test_worst_case_and_writing_estimates_by_hand():
+    # an ambiguity set's own programmes add their flops to every stage
+    base = resources.dp_need(300, 35, 18, 2, 3)
+    more = resources.dp_need(300, 35, 18, 2, 3, worst_case_flops=1e9)
+    assert more.flops == pytest.approx(base.flops + 18 * 1e9)
+    # mmd-support: queries x actions x radii worst cases over its k support points
+    spec = MMDSupport(radii=(0.01, 0.05))
+    assert stage_flops(spec, m=7000, queries=7035, actions=2, radii=2) == pytest.approx(
+        7035 * 2 * 2 * PATH_FLOPS * 7000
+    )
+    exact = MMDSupport(radii=(0.05,), solver="exact", support=np.linspace(0, 1, 11))
+    assert stage_flops(exact, m=7000, queries=100, actions=2, radii=1) == pytest.approx(
+        100 * 2 * EXACT_FLOPS * 11
+    )
+    assert stage_flops(MMDBall((0.01,)), m=7000, queries=7035, actions=2, radii=1) == 0.0
+    # the paper-size serial DP took 86 s (docs/mmd-support.md): the estimate is that order
+    paper = 18 * stage_flops(spec, m=7000, queries=7035, actions=2, radii=1)
+    assert 30 < paper / resources.FLOPS_PER_SECOND < 300
+    # writing: R (N+1) G rows of values.csv and the arrays of result.npz
+    w = resources.write_need(35, 10**5, 3, 335, 300, 1)
+    rows = 3 * (10**5 + 1) * 35
+    arrays = 8 * (3 * (10**5 + 1) * 335 + (10**5 + 1) * 335 + 10**5 * 35 * 3 + 300 * 3)
+    assert w.bytes == 0 and (w.key, w.subject) == ("problem.horizon", "100000 stages")
+    assert w.seconds == pytest.approx(
+        rows / resources.CSV_ROWS_PER_SECOND + arrays / resources.NPZ_BYTES_PER_SECOND
+    )
+    assert w.time == w.seconds
+    assert resources.write_need(10**6, 18, 1, 10**6, 300, 1).key == "points"
 
 
 def test_formatting():
@@ -261,6 +294,20 @@ def test_cli_warns_a_long_solve_in_one_line_and_not_under_quiet(data, monkeypatc
     res = _cli("solve", problem, "--out", data / "longer", "--quiet", env=env)
     assert res.stderr.strip().splitlines() == [lines[1]]
     assert not (data / "longer").exists()
+
+
+def test_cli_counts_writing_the_result_in_the_warning(data, monkeypatch):
+    # a 3-stage solve on 10⁶ points writes 1.2 × 10⁷ rows of values.csv (about 24 s at
+    # CSV_ROWS_PER_SECOND): the warning says what writing adds
+    monkeypatch.setattr(ConditionalMeanEmbedding, "fit", _stop)
+    monkeypatch.setattr(resources, "LONG_SECONDS", 5.0)
+    problem = data / "wide.toml"
+    text = EXAMPLE.replace("horizon = 18", "horizon = 3").replace("[35]", "[1000000]")
+    problem.write_text(text)
+    res = _cli("solve", problem, "--out", data / "wide", env={"KDRC_MEMORY_LIMIT": "1TB"})
+    lines = [x for x in res.stderr.splitlines() if x.startswith("kdrc: warning: ")]
+    assert len(lines) == 1, res.stderr
+    assert "to write the result" in lines[0] and "output.grid: 10⁶ points" in lines[0]
 
 
 def test_cli_small_solve_is_not_warned(data):

@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from kdrc.ambiguity.base import stage_flops
 from kdrc.config import (
     Config,
     config_to_dict,
@@ -46,6 +47,7 @@ def solve_config(
     transitions: Transitions | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     cme: ConditionalMeanEmbedding | None = None,
+    writes: bool = False,
 ):
     """Read the data, fit the embedding and solve the problem a config describes.
 
@@ -61,6 +63,10 @@ def solve_config(
         An embedding already fitted to these transitions with this config's
         kernel and embedding settings (e.g. shared by problem files that differ
         only in the ambiguity set); used as is instead of fitting a new one.
+    writes : bool
+        The caller will save the result (``kdrc solve`` does): the time estimate
+        that warns about a long run includes writing it
+        (:func:`kdrc.core.resources.write_need`).
 
     Returns
     -------
@@ -98,7 +104,7 @@ def solve_config(
             raise InputError("solve_config: the given embedding was fitted to other transitions")
     else:
         cme = config.build_embedding(tr)
-        _check_resources(config, tr, cme, points.shape[0], ambiguity)
+        _check_resources(config, tr, cme, points.shape[0], ambiguity, writes=writes)
         if progress is not None:
             progress("fit", 0, 1)
         try:
@@ -117,7 +123,9 @@ def solve_config(
     return result
 
 
-def _check_resources(config: Config, tr: Transitions, cme, points: int, ambiguity) -> None:
+def _check_resources(
+    config: Config, tr: Transitions, cme, points: int, ambiguity, *, writes: bool = False
+) -> None:
     """Refuse (or warn about) the fit and the DP before fitting (:mod:`kdrc.core.resources`).
 
     The Gram blocks are the data's distinct actions when the kernel is a product with a
@@ -156,12 +164,18 @@ def _check_resources(config: Config, tr: Transitions, cme, points: int, ambiguit
     if rank is not None:
         solve_flops = 4.0 * m * rank
     radii = getattr(ambiguity, "radii", (0.0,))
+    R = 1 if isinstance(radii, str) else len(radii)
+    M = len(config.problem.actions)
+    extra = len(getattr(ambiguity, "support", None) or ())
+    queries = m + points + extra
     dp = resources.dp_need(
         m,
         points,
         config.problem.horizon,
-        len(config.problem.actions),
-        1 if isinstance(radii, str) else len(radii),
+        M,
+        R,
+        extra=extra,
+        worst_case_flops=stage_flops(ambiguity, m=m, queries=queries, actions=M, radii=R),
         width=rank,
         robust=config.ambiguity.type != "nominal",
         blocked=delta,
@@ -173,7 +187,16 @@ def _check_resources(config: Config, tr: Transitions, cme, points: int, ambiguit
             "data",
         ),
     )
-    resources.check([fit, dp], stacklevel=3)
+    needs = [fit, dp]
+    if writes:
+        N = config.problem.horizon
+        grid_key = "output.grid" if config.output.grid is not None else "output.points"
+        needs.append(
+            resources.write_need(
+                points, N, R, queries, m, tr.state_dim, keys=(grid_key, "problem.horizon")
+            )
+        )
+    resources.check(needs, stacklevel=3)
     if fit_rank == 0:  # the exact auto path: what a dense fallback would need
         dense = resources.factor_bytes(blocks, factorization="auto")
         try:

@@ -148,6 +148,21 @@ class AmbiguitySet(Protocol):
     def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> BoundAmbiguity: ...
 
 
+def stage_flops(spec, *, m: int, queries: int, actions: int, radii: int) -> float:
+    """Order-of-magnitude flops of one stage's worst cases beyond the expectations.
+
+    An optional capability of an :class:`AmbiguitySet`: a specification may define
+    ``stage_flops(m=, queries=, actions=, radii=)`` (``queries`` value rows per action:
+    the data's next states, the output points and the set's own support points) for
+    the resource estimate of :func:`kdrc.core.resources.dp_need`; a set that does not
+    costs nothing beyond the expectations (the closed-form sets).
+    """
+    own = getattr(type(spec), "stage_flops", None)
+    if own is None:
+        return 0.0
+    return float(own(spec, m=int(m), queries=int(queries), actions=int(actions), radii=int(radii)))
+
+
 #: The ambiguity sets by the name a problem file gives (``[ambiguity] type = ...``).
 AMBIGUITY_SETS: dict[str, type] = {}
 

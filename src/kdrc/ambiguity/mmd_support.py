@@ -37,7 +37,13 @@ from kdrc.solvers.mmd_support import support_worst_case
 from kdrc.solvers.path_workers import PathWorkers, blas_threads, usable_cpus
 from kdrc.solvers.support_path import SupportPath
 
-__all__ = ["PARALLEL_MIN_SIZE", "MMDSupport"]
+__all__ = ["EXACT_FLOPS", "PARALLEL_MIN_SIZE", "PATH_FLOPS", "MMDSupport"]
+
+#: Flop equivalents of one worst case per support point, for the resource estimate:
+#: the path solver (0.37 ms a worst case over 7000 points, serial, in
+#: benchmarks/bench_mmd_support.py) and column generation (about 25 ms), at 10⁹ flop/s.
+PATH_FLOPS = 53.0
+EXACT_FLOPS = 3600.0
 
 
 @register
@@ -140,6 +146,17 @@ class MMDSupport:
             isinstance(w, bool) or not isinstance(w, int | np.integer) or int(w) < 1
         ):
             raise InputError(f"mmd-support: workers must be 'auto' or an integer >= 1, got {w!r}")
+
+    def stage_flops(self, *, m: int, queries: int, actions: int, radii: int) -> float:
+        """Flops of one stage's programmes (:func:`kdrc.ambiguity.base.stage_flops`):
+        ``queries × actions × radii`` worst cases over ``k`` support points (the data's
+        next states by default), each about :data:`PATH_FLOPS` ``× k`` on the path
+        solver and :data:`EXACT_FLOPS` ``× k`` by column generation — measured at the
+        paper's size (docs/mmd-support.md: 0.37 ms and about 25 ms a worst case over
+        7000 points, serial, at 10⁹ flop/s)."""
+        k = m if self.support is None else len(self.support)
+        per = PATH_FLOPS if self.solver == "path" else EXACT_FLOPS
+        return float(queries) * actions * radii * per * k
 
     def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundMMDSupport:
         d = cme.transitions_.state_dim

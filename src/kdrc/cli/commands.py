@@ -138,7 +138,7 @@ def solve(
                 f"action {list(tr.action_names)}"
             )
             cb, times = rep.solver("")
-            result = solve_config(cfg, transitions=tr, progress=cb)
+            result = solve_config(cfg, transitions=tr, progress=cb, writes=True)
             with rep.step("writing the result"):
                 meta = {
                     **_invocation(ctx),

@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from kdrc.ambiguity.base import AmbiguitySet
+from kdrc.ambiguity.base import AmbiguitySet, stage_flops
 from kdrc.ambiguity.nominal import Nominal
 from kdrc.control.backup import bellman_step, nominal_q, other_side
 from kdrc.control.result import DPResult, ValueBounds
@@ -118,6 +118,13 @@ def _check_resources(problem, cme, bound, G: int, E: int, ambiguity, cache_bytes
         width=width,
         robust=not isinstance(ambiguity, Nominal),
         other_side=bool(bound.keeps_other_side),
+        worst_case_flops=stage_flops(
+            ambiguity,
+            m=cme.transitions_.m,
+            queries=cme.transitions_.m + G + E,
+            actions=problem.action_array.shape[0],
+            radii=len(bound.radii),
+        ),
         blocked=k.combine == "product" and isinstance(k.action, Delta),
         solve_flops=None if rank is None else 4.0 * cme.transitions_.m * rank,
         cache_bytes=cache_bytes,

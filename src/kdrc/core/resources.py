@@ -50,6 +50,7 @@ __all__ = [
     "memory_available",
     "parse_size",
     "query_gram_bytes",
+    "write_need",
 ]
 
 #: The environment variable that overrides the memory available (a size: "8GB", "500MB").
@@ -319,6 +320,9 @@ class Need:
     flops : float
     detail : str
         What the memory is, in words (``"the DP's values: 11 stages × 10⁸ rows × 3 radii"``).
+    seconds : float
+        Time that is not arithmetic (writing files), added to ``flops`` at
+        :data:`FLOPS_PER_SECOND`.
     """
 
     key: str
@@ -326,6 +330,12 @@ class Need:
     bytes: int
     flops: float = 0.0
     detail: str = ""
+    seconds: float = 0.0
+
+    @property
+    def time(self) -> float:
+        """Estimated seconds: ``flops / FLOPS_PER_SECOND + seconds``."""
+        return self.flops / FLOPS_PER_SECOND + self.seconds
 
 
 def dp_need(
@@ -341,6 +351,7 @@ def dp_need(
     other_side: bool = False,
     blocked: bool = False,
     solve_flops: float | None = None,
+    worst_case_flops: float = 0.0,
     cache_bytes: int = CACHE_BYTES,
     keys: tuple[str, str, str] = ("points", "problem.horizon", "cme"),
 ) -> Need:
@@ -363,8 +374,9 @@ def dp_need(
     a delta action kernel, where each action meets only its own block) and the solve
     with the factor, ``solve_flops`` per radius (default ``2 m²``, the dense factor's two
     triangular solves; ``4 m r`` on a low-rank path); a query Gram rebuilt by blocks at
-    every stage adds ``KERNEL_FLOPS · n m`` per stage.  The convex programmes of
-    ``mmd-support`` are not counted (a lower bound).
+    every stage adds ``KERNEL_FLOPS · n m`` per stage; an ambiguity set's own
+    programmes add ``worst_case_flops`` per stage
+    (:func:`kdrc.ambiguity.base.stage_flops`: ``mmd-support``'s convex programmes).
 
     ``keys`` names the output points, the horizon and the data; the need is named after
     the largest of (N + 1, G, m): the horizon, the points, or the data.
@@ -382,6 +394,7 @@ def dp_need(
     solve = 2.0 * m * m if solve_flops is None else float(solve_flops)
     pairs = m if blocked else m * M
     per_stage = 2.0 * n * pairs * R + solve * R + (0 if cached else KERNEL_FLOPS * n * m)
+    per_stage += float(worst_case_flops)
     flops = N * per_stage + KERNEL_FLOPS * n * m
     key_points, key_horizon, key_data = keys
     detail = f"{format_count(N + 1)} stages × {format_count(n)} rows × {_radii(R)}"
@@ -391,6 +404,41 @@ def dp_need(
     if biggest == N + 1:
         return Need(key_horizon, f"{format_count(N)} stages", total, flops, detail)
     return Need(key_data, f"{format_count(m)} transitions", total, flops, detail)
+
+
+#: Rates of writing a result folder (:func:`kdrc.control.store.save_result`), measured on
+#: this project's 2-core machines with a horizon of 10⁴ (10⁶ rows of ``values.csv``):
+#: rows of ``values.csv`` a second, and bytes a second that ``result.npz``'s compression takes.
+CSV_ROWS_PER_SECOND = 5e5
+NPZ_BYTES_PER_SECOND = 4e7
+
+
+def write_need(
+    points: int,
+    horizon: int,
+    radii: int,
+    rows: int,
+    m: int,
+    dim: int,
+    *,
+    keys: tuple[str, str] = ("points", "problem.horizon"),
+) -> Need:
+    """Time of writing a result: ``values.csv`` (``R (N+1) G`` rows, at
+    :data:`CSV_ROWS_PER_SECOND`) and the compressed ``result.npz`` (the values at every
+    value row, ``R (N+1) n`` with the tie-break values ``(N+1) n``, the decisions
+    ``N G R`` and the transitions ``m (2d + 1)``, at :data:`NPZ_BYTES_PER_SECOND`).
+
+    The memory is the DP's (counted by :func:`dp_need`): the CSV is written a block
+    of rows at a time.  Named after the larger of the horizon and the points (``keys``).
+    """
+    G, N, R, n = int(points), int(horizon), int(radii), int(rows)
+    csv_rows = R * (N + 1) * G
+    arrays = F8 * (R * (N + 1) * n + (N + 1) * n + N * G * R + int(m) * (2 * int(dim) + 1))
+    seconds = csv_rows / CSV_ROWS_PER_SECOND + arrays / NPZ_BYTES_PER_SECOND
+    detail = f"writing {format_count(csv_rows)} rows of values.csv and {format_bytes(arrays)}"
+    if G > N + 1:
+        return Need(keys[0], f"{format_count(G)} points", 0, 0.0, detail, seconds)
+    return Need(keys[1], f"{format_count(N)} stages", 0, 0.0, detail, seconds)
 
 
 def _radii(R: int) -> str:
@@ -446,13 +494,15 @@ def check(needs: Sequence[Need], *, warn: bool = True, stacklevel: int = 2) -> N
         raise ResourceError(
             f"{top.key}: {top.subject} need ≈ {format_bytes(total)}{detail}; {where}"
         )
-    seconds = sum(n.flops for n in needs) / FLOPS_PER_SECOND
+    seconds = sum(n.time for n in needs)
     if warn and seconds > LONG_SECONDS and not _WARNED.get():
-        top = max(needs, key=lambda n: n.flops)
+        top = max(needs, key=lambda n: n.time)
         flops = sum(n.flops for n in needs)
+        writing = sum(n.seconds for n in needs)
+        also = f", + {format_seconds(writing)} to write the result" if writing >= 1 else ""
         warnings.warn(
             f"{top.key}: {top.subject} will take roughly {format_seconds(seconds)} "
-            f"(≈ {format_count(flops)} flop at {format_count(FLOPS_PER_SECOND)} flop/s; "
+            f"(≈ {format_count(flops)} flop at {format_count(FLOPS_PER_SECOND)} flop/s{also}; "
             f"memory ≈ {format_bytes(total)})",
             KdrcResourceWarning,
             stacklevel=stacklevel + 1,
