@@ -7,7 +7,11 @@ DEMO_OUT ?= demo-output
 # pytest-xdist processes for make test (this project's machines have 2 cores)
 TEST_WORKERS ?= 2
 
-.PHONY: demo test lint bench clean venv install-check fuzz
+.PHONY: demo test lint bench clean venv install-check fuzz docs
+# The documentation site: the docs extra in the same venv, output in docs/_build/html
+DOCS_STAMP := $(VENV)/.kdrc-docs-installed
+DOCS_OUT ?= docs/_build/html
+SPHINXOPTS ?= -W --keep-going
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,6 +20,14 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 venv: $(STAMP)
+
+$(DOCS_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[dev,docs]'
+	touch $(DOCS_STAMP)
+
+# Warnings are errors; the gallery's examples (examples/gallery/) are executed.
+docs: $(DOCS_STAMP)
+	MPLBACKEND=Agg $(BIN)/python -m sphinx -b html $(SPHINXOPTS) docs $(DOCS_OUT)
 
 demo: $(STAMP)
 	$(BIN)/kdrc reproduce tcl --out $(DEMO_OUT) --force
@@ -44,4 +56,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scale.py --socks-venv $(CURDIR)/.bench-socks-venv
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .ruff_cache docs/_build docs/gallery docs/reference/generated

@@ -270,9 +270,9 @@ class Validation:
         Returns
         -------
         list of dict
-            ``radius``; ``mc_error``: mean |computed − Monte Carlo|; ``coverage``: the
+            ``radius``; ``mc_error``: mean ``|computed − Monte Carlo|``; ``coverage``: the
             fraction of points whose Monte Carlo confidence interval covers the computed
-            value; ``exact_mc_error``: mean |exact value of the policy − Monte Carlo|;
+            value; ``exact_mc_error``: mean ``|exact value of the policy − Monte Carlo|``;
             ``gap``: mean gap of the policy to the optimum (>= 0).  The last two are None
             without an exact solver.
         """
