@@ -39,8 +39,14 @@ extensions = [
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
-exclude_patterns = ["_build", "**.ipynb_checkpoints", "gallery/*.md5", "gallery/*.py",
-                    "gallery/*.ipynb", "gallery/*.zip"]
+exclude_patterns = [
+    "_build",
+    "**.ipynb_checkpoints",
+    "gallery/*.md5",
+    "gallery/*.py",
+    "gallery/*.ipynb",
+    "gallery/*.zip",
+]
 templates_path: list[str] = []
 
 # ---- MyST: $...$ and $$...$$ math, heading anchors for links like page.md#section

@@ -116,8 +116,9 @@ class _Schema:
         """The alternatives of a table chosen by its ``type`` key, or None."""
         node = self.resolve(node)
         options = [self.resolve(o) for o in node.get("anyOf", [])]
-        if options and all(self.is_table(o) and "const" in o["properties"].get("type", {})
-                           for o in options):
+        if options and all(
+            self.is_table(o) and "const" in o["properties"].get("type", {}) for o in options
+        ):
             return options
         return None
 
@@ -136,8 +137,9 @@ class _Schema:
     def type_text(self, node: dict, anchor: str | None = None) -> str:
         node = self.resolve(node)
         if self.variants(node):
-            kinds = ", ".join(_literal(v["properties"]["type"]["const"])
-                              for v in self.variants(node))
+            kinds = ", ".join(
+                _literal(v["properties"]["type"]["const"]) for v in self.variants(node)
+            )
             return f"table, by ``type``: {kinds}" + (f" (see {anchor})" if anchor else "")
         if "anyOf" in node:
             return " or ".join(self.type_text(o, anchor) for o in node["anyOf"])
@@ -152,8 +154,11 @@ class _Schema:
             items = node.get("items")
             inner = self.type_text(items, anchor) if isinstance(items, dict) else "values"
             size = node.get("minItems")
-            return f"array of {inner}" + (f" (at least {size})" if size and size > 1 else "") \
+            return (
+                f"array of {inner}"
+                + (f" (at least {size})" if size and size > 1 else "")
                 + (" (non-empty)" if size == 1 else "")
+            )
         if kind in ("number", "integer"):
             name = "number" if kind == "number" else "integer"
             bounds = []
@@ -243,8 +248,10 @@ def toml_reference(schema: dict | None = None, example: str | None = None) -> st
             if variants:
                 kind = table["properties"]["type"]["const"]
                 label = f"``type = {json.dumps(kind)}``"
-                out.append(f"**{label}**" + (f" — {rst_escape(table['title'])}"
-                                              if table.get("title") else ""))
+                out.append(
+                    f"**{label}**"
+                    + (f" — {rst_escape(table['title'])}" if table.get("title") else "")
+                )
                 out.append("")
                 if table.get("description"):
                     out.extend(_dedent_doc(table["description"]).splitlines())
@@ -260,14 +267,17 @@ def toml_reference(schema: dict | None = None, example: str | None = None) -> st
                     type_text = f"table (see {anchor})"
                 else:  # a value that may hold tables names them by a link to their section
                     type_text = walker.type_text(sub, anchor)
-                rows.append([
-                    f"``{sub_path}``",
-                    type_text,
-                    "required" if key in required else
-                    (_literal(default) if default is not None else "—"),
-                    # a field's own description (docstring RST); a table's is in its section
-                    _dedent_doc(sub["description"]) if sub.get("description") else "",
-                ])
+                rows.append(
+                    [
+                        f"``{sub_path}``",
+                        type_text,
+                        "required"
+                        if key in required
+                        else (_literal(default) if default is not None else "—"),
+                        # a field's own description (docstring RST); a table's is in its section
+                        _dedent_doc(sub["description"]) if sub.get("description") else "",
+                    ]
+                )
                 if has_tables:
                     queue.append((sub_path, sub, level + 1))
             out.extend(_list_table(["key", "type", "default", "notes"], rows, "25 40 15 20"))
@@ -323,8 +333,9 @@ def _help_paragraphs(text: str) -> list[str]:
             continue
         lines = para.splitlines()
         if all(re.match(r"^\s*(?:[-*•]|\d+[.)])\s", line) for line in lines):
-            out.extend("* " + rst_escape(re.sub(r"^\s*(?:[-*•]|\d+[.)])\s+", "", line))
-                       for line in lines)
+            out.extend(
+                "* " + rst_escape(re.sub(r"^\s*(?:[-*•]|\d+[.)])\s+", "", line)) for line in lines
+            )
         elif lines[0][:1].isspace():
             out.append("::")
             out.append("")
@@ -390,10 +401,14 @@ def api_groups() -> list[tuple[str, list[str]]]:
     groups: list[tuple[str, list[str]]] = []
     for sub in SUBPACKAGES:
         module = f"kdrc.{sub}"
-        top = sorted(n for n, m in kdrc._EXPORTS.items() if m == module or
-                     m.startswith(module + "."))
-        extra = sorted(n for n in getattr(importlib.import_module(module), "__all__", [])
-                       if n not in kdrc._EXPORTS)
+        top = sorted(
+            n for n, m in kdrc._EXPORTS.items() if m == module or m.startswith(module + ".")
+        )
+        extra = sorted(
+            n
+            for n in getattr(importlib.import_module(module), "__all__", [])
+            if n not in kdrc._EXPORTS
+        )
         names = [f"kdrc.{n}" for n in top] + [f"{module}.{n}" for n in extra]
         groups.append((module, names))
     return groups
@@ -410,8 +425,7 @@ def _stub(qualified: str) -> str:
         directive = ".. autofunction:: " + name + "\n"
     else:
         directive = ".. autodata:: " + name + "\n   :no-value:\n"
-    return (f"{qualified}\n{'=' * len(qualified)}\n\n.. currentmodule:: {module}\n\n"
-            f"{directive}")
+    return f"{qualified}\n{'=' * len(qualified)}\n\n.. currentmodule:: {module}\n\n{directive}"
 
 
 def write_api_stubs(outdir: Path) -> list[str]:
@@ -420,8 +434,10 @@ def write_api_stubs(outdir: Path) -> list[str]:
     written = []
     for module, names in api_groups():
         page = outdir / f"{module}.rst"
-        text = (f"{module}\n{'=' * len(module)}\n\n.. automodule:: {module}\n   :no-members:\n"
-                f"   :no-index:\n")
+        text = (
+            f"{module}\n{'=' * len(module)}\n\n.. automodule:: {module}\n   :no-members:\n"
+            f"   :no-index:\n"
+        )
         _write_if_changed(page, text)
         written.append(page.name)
         for qualified in names:
@@ -492,9 +508,7 @@ def _directive(render):
 def _unlisted_pages(srcdir: Path) -> list[str]:
     index = (srcdir / "index.md").read_text(encoding="utf-8")
     listed = set(re.findall(r"^\s*([\w./-]+?)(?:\.md)?\s*$", index, re.MULTILINE))
-    return sorted(
-        p.stem for p in srcdir.glob("*.md") if p.stem != "index" and p.stem not in listed
-    )
+    return sorted(p.stem for p in srcdir.glob("*.md") if p.stem != "index" and p.stem not in listed)
 
 
 def _source_read(app, docname: str, source: list[str]) -> None:

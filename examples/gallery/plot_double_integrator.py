@@ -44,8 +44,8 @@ truth = kdrc.grid_dp_nd(system, problem, [-1.0, -1.0], [1.0, 1.0], [100, 100])
 true_v0 = truth.value(grid)
 err = np.abs(result.values[0, 0] - true_v0)
 worst = grid[np.argmax(err)]
-print(f"mean |v0 - exact| over the grid: {err.mean():.3f}; "
-      f"largest {err.max():.3f}, at x = {worst} (the edge of S, where the value jumps)")
+print(f"mean |v0 - exact| over the grid: {err.mean():.3f}")
+print(f"largest: {err.max():.3f}, at x = {worst} (the edge of S, where the value jumps)")
 
 # %%
 # Monte Carlo: kdrc's ε = 0 policy rolled out 2000 times on the true system from
@@ -77,8 +77,15 @@ for ax, (title, z) in zip(axes, panels, strict=False):
 axes[0].set_ylabel("velocity v")
 fig.colorbar(cs, ax=axes[:3], shrink=0.9, label="reach-avoid probability")
 actions = np.asarray(system.actions)[:, 0]
-im = axes[3].pcolormesh(P, V, actions[result.policy_index[0, 0]].reshape(shape),
-                        cmap="coolwarm", vmin=-1, vmax=1, shading="nearest")
+im = axes[3].pcolormesh(
+    P,
+    V,
+    actions[result.policy_index[0, 0]].reshape(shape),
+    cmap="coolwarm",
+    vmin=-1,
+    vmax=1,
+    shading="nearest",
+)
 axes[3].set_title("stage-0 acceleration (ε = 0)")
 axes[3].set_xlabel("position p")
 fig.colorbar(im, ax=axes[3], ticks=[-1, 0, 1])

@@ -3,8 +3,9 @@ The paper's TCL experiment, against the exact answer
 ====================================================
 
 A thermostatically controlled load (the paper's example): the room temperature
-follows ``x+ = α x + (1 − α)(θ − η R P a) + ω`` with the heater off (``a = 0``) or
-on (``a = 1``). The task is to keep it in S = [19, 22] °C for 90 minutes, 18
+follows ``x+ = α x + (1 − α)(θ − η R P a) + ω``, with the cooling load off
+(``a = 0``: the room warms towards the ambient θ = 32 °C) or on (``a = 1``: it
+cools). The task is to keep it in S = [19, 22] °C for 90 minutes, 18
 five-minute transitions, and the value is the probability of doing so.
 
 kdrc learns the transition law from recorded transitions alone. This example
@@ -15,8 +16,8 @@ paper's MMD radii ε ∈ {0, 0.01, 0.05}, and compares both with the exact optim
 safety probability, computed by dynamic programming on a fine grid with the
 true transition law (:func:`kdrc.grid_dp`).
 
-This is the paper's size, m = 7000 transitions (about 30 s on a 2-core
-machine). ``kdrc reproduce tcl`` (or ``make demo``) runs the same experiment
+This is the paper's size, m = 7000 transitions (under a minute on a
+2-core machine). ``kdrc reproduce tcl`` (or ``make demo``) runs the same experiment
 with the moment-set baseline of Yang (2018) as well, and writes its files; the
 :doc:`accuracy study <../accuracy>` gives the evidence behind the defaults.
 """
@@ -51,8 +52,10 @@ paper = kdrc.ConditionalMeanEmbedding(
     normalize=False,
 ).fit(data)
 defaults = kdrc.ConditionalMeanEmbedding().fit(data)
-print(f"defaults chose λ = {defaults.regularization_:.3g} and, inside k_Y, "
-      f"γ = {defaults.kernel_.state.gamma:.3g}")
+print(
+    f"defaults chose λ = {defaults.regularization_:.3g} and, inside k_Y, "
+    f"γ = {defaults.kernel_.state.gamma:.3g}"
+)
 
 results = {
     "paper's settings": kdrc.solve(problem, paper, kdrc.MMDBall(radii), points=grid),
@@ -88,14 +91,21 @@ fig.tight_layout()
 plt.show()
 
 # %%
-# The policy of the defaults at ε = 0, per stage: heat (1) when the room is
-# cold, let it drift up (0) when it is warm.
+# The policy of the defaults at ε = 0, per stage: cool (a = 1, red) near the
+# upper bound of S, let the room warm (a = 0, blue) near the lower one. Where
+# both actions keep the room in S with probability about one the choice
+# matters little, and the policy alternates there.
 fig, ax = plt.subplots(figsize=(6, 3))
 policy = results["kdrc defaults"].policy_index[0]  # (stages, points)
-ax.imshow(policy, aspect="auto", origin="lower", cmap="coolwarm",
-          extent=(grid[0, 0], grid[-1, 0], -0.5, problem.horizon - 0.5))
+ax.imshow(
+    policy,
+    aspect="auto",
+    origin="lower",
+    cmap="coolwarm",
+    extent=(grid[0, 0], grid[-1, 0], -0.5, problem.horizon - 0.5),
+)
 ax.set_xlabel("temperature (°C)")
 ax.set_ylabel("stage")
-ax.set_title("action index (red: heater on)")
+ax.set_title("action (red: load on, a = 1)")
 fig.tight_layout()
 plt.show()
