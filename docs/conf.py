@@ -86,7 +86,15 @@ html_theme_options = {
     "footer_start": ["copyright"],
     "footer_end": ["sphinx-version"],
 }
-html_sidebars = {"index": []}
+# the left bar lists a section's pages: only the gallery and the API reference have them
+html_sidebars = {
+    "*": [],  # top-level pages (a Sphinx "*" does not cross "/")
+    "reference/toml": [],
+    "reference/cli": [],
+    "gallery/**": ["sidebar-nav-bs"],
+    "reference/api": ["sidebar-nav-bs"],
+    "reference/generated/*": ["sidebar-nav-bs"],
+}
 html_extra_path = ["problem.schema.json"]  # the schema beside the pages, for editors
 html_show_sourcelink = False
 

@@ -244,14 +244,9 @@ def toml_reference(schema: dict | None = None, example: str | None = None) -> st
         variants = walker.variants(resolved)
         tables = variants if variants else walker.tables_in(resolved)
         for table in tables:
-            label = ""
             if variants:
                 kind = table["properties"]["type"]["const"]
-                label = f"``type = {json.dumps(kind)}``"
-                out.append(
-                    f"**{label}**"
-                    + (f" — {rst_escape(table['title'])}" if table.get("title") else "")
-                )
+                out.append(f".. rubric:: type = {json.dumps(kind)}")
                 out.append("")
                 if table.get("description"):
                     out.extend(_dedent_doc(table["description"]).splitlines())
@@ -280,7 +275,11 @@ def toml_reference(schema: dict | None = None, example: str | None = None) -> st
                 )
                 if has_tables:
                     queue.append((sub_path, sub, level + 1))
-            out.extend(_list_table(["key", "type", "default", "notes"], rows, "25 40 15 20"))
+            if any(row[3] for row in rows):
+                out.extend(_list_table(["key", "type", "default", "notes"], rows, "25 35 15 25"))
+            else:  # no field of this table has a description of its own
+                rows = [row[:3] for row in rows]
+                out.extend(_list_table(["key", "type", "default"], rows, "30 50 20"))
         if not tables:
             out.append(f"``{path}``: {walker.type_text(resolved)}")
             out.append("")
@@ -522,6 +521,11 @@ def _source_read(app, docname: str, source: list[str]) -> None:
         )
 
 
+def _env_get_outdated(app, env, added, changed, removed) -> list[str]:
+    # index.md's toctrees depend on which pages exist: read it again at every build
+    return ["index"]
+
+
 def _builder_inited(app) -> None:
     write_api_stubs(Path(app.srcdir) / "reference" / "generated")
 
@@ -532,4 +536,5 @@ def setup(app) -> dict[str, Any]:
     app.add_directive("kdrc-api-index", _directive(api_index))
     app.connect("builder-inited", _builder_inited)
     app.connect("source-read", _source_read)
+    app.connect("env-get-outdated", _env_get_outdated)
     return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}

@@ -48,10 +48,10 @@ print(f"mean |v0 - exact| over the grid: {err.mean():.3f}")
 print(f"largest: {err.max():.3f}, at x = {worst} (the edge of S, where the value jumps)")
 
 # %%
-# Monte Carlo: kdrc's ε = 0 policy rolled out 2000 times on the true system from
+# Monte Carlo: kdrc's ε = 0 policy rolled out 1000 times on the true system from
 # a few starts; its value there should be close to what kdrc computed.
 starts = np.array([[-0.8, 0.5], [0.6, -0.6], [-0.5, -0.5], [0.0, 0.9]])
-mc = kdrc.monte_carlo(system, problem, result.policy_fn(0), starts, rollouts=2000, seed=1)
+mc = kdrc.monte_carlo(system, problem, result.policy_fn(0), starts, rollouts=1000, seed=1)
 for x0, computed, rolled, exact in zip(
     starts, result.value(starts)[:, 0], mc.estimate, truth.value(starts), strict=True
 ):
