@@ -522,8 +522,13 @@ def _source_read(app, docname: str, source: list[str]) -> None:
 
 
 def _env_get_outdated(app, env, added, changed, removed) -> list[str]:
-    # index.md's toctrees depend on which pages exist: read it again at every build
-    return ["index"]
+    # index.md's toctrees depend on which pages exist, and the generated references on
+    # the code (which Sphinx does not track): read them again at every build
+    return [
+        d
+        for d in ("index", "reference/toml", "reference/cli", "reference/api")
+        if d in env.found_docs
+    ]
 
 
 def _builder_inited(app) -> None:
