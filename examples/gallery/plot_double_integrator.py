@@ -49,7 +49,9 @@ print(f"largest: {err.max():.3f}, at x = {worst} (the edge of S, where the value
 
 # %%
 # Monte Carlo: kdrc's ε = 0 policy rolled out 1000 times on the true system from
-# a few starts; its value there should be close to what kdrc computed.
+# a few starts. The rollouts estimate the true value of kdrc's policy (no policy
+# beats the exact optimum, up to the rollouts' sampling error); kdrc's own value
+# is its estimate of that from the data, here within about 0.03.
 starts = np.array([[-0.8, 0.5], [0.6, -0.6], [-0.5, -0.5], [0.0, 0.9]])
 mc = kdrc.monte_carlo(system, problem, result.policy_fn(0), starts, rollouts=1000, seed=1)
 for x0, computed, rolled, exact in zip(
