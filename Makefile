@@ -56,4 +56,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scale.py --socks-venv $(CURDIR)/.bench-socks-venv
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .ruff_cache docs/_build docs/gallery docs/reference/generated
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .ruff_cache docs/_build docs/gallery docs/reference/generated docs/sg_execution_times.rst
