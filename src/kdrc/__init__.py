@@ -6,7 +6,7 @@ dynamic programming for safety, reach-avoid and cost problems.
 
 The package is layered; each subpackage imports only those below it:
 
-``cli`` → ``experiments`` → ``validation`` → ``pipeline`` / ``distributed`` →
+``cli`` → ``experiments`` → ``validation`` / ``gym`` → ``pipeline`` / ``distributed`` →
 ``control`` → ``config`` → ``io`` → ``ambiguity`` → ``embedding`` →
 ``reference`` / ``solvers`` → ``kernels`` → ``core`` (the contract in
 ``pyproject.toml``, checked by import-linter in ``make test``).
@@ -72,6 +72,7 @@ _EXPORTS: dict[str, str] = {
     "Nominal": "kdrc.ambiguity.nominal",
     **dict.fromkeys(("DPResult", "solve"), "kdrc.control.dp"),
     "load_result": "kdrc.control.result",
+    "load_policy": "kdrc.io.policy",
     **dict.fromkeys(("results_equal", "save_result"), "kdrc.control.store"),
     **dict.fromkeys(("Config", "load_config"), "kdrc.config"),
     "solve_config": "kdrc.pipeline",
@@ -152,6 +153,7 @@ __all__ = [
     "grid_dp_nd",
     "json_schema",
     "load_config",
+    "load_policy",
     "load_result",
     "mean_embedding",
     "mmd",
@@ -218,6 +220,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from kdrc.embedding.cme import ConditionalMeanEmbedding
     from kdrc.embedding.mmd import mean_embedding, mmd
     from kdrc.embedding.rkhs import RKHSNorm
+    from kdrc.io.policy import load_policy
     from kdrc.io.tables import read_transitions, write_transitions_csv
     from kdrc.kernels.base import (
         CubicSpline,

@@ -147,8 +147,11 @@ def exact_solver(
     -------
     (solve, description, cells)
         ``solve(policy=None)`` runs the grid DP (of ``policy``, or of the optimum);
-        ``(None, reason, None)`` where there is none (3-D states and more).
+        ``(None, reason, None)`` where there is none (3-D states and more, or a system
+        that is only a simulator: no ``mean_next`` and ``noise``).
     """
+    if not (hasattr(system, "mean_next") and hasattr(system, "noise")):
+        return None, "none for a simulator without a known noise law (Monte Carlo only)", None
     d = int(system.state_dim)
     if d not in DEFAULT_CELLS:
         return None, f"none for {d}-D states (Monte Carlo only)", None

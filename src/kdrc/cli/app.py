@@ -8,6 +8,8 @@ Commands::
     kdrc validate result/ --system tcl --rollouts 1000 --seed 0
     kdrc sweep problem.toml --out sweep/ --radii 0,0.01 --regularization auto,0.1
     kdrc reproduce tcl --out demo-output/
+    kdrc export result/ --out policy.npz
+    kdrc validate result/ --env Pendulum-v1
 
 Long work shows rich progress bars on stderr; ``--quiet`` prints nothing but
 errors.  Every error kdrc knows about (bad data, a bad problem file, a folder
@@ -30,7 +32,7 @@ from typing import Annotated
 import typer
 
 from kdrc._version import __version__
-from kdrc.cli import commands
+from kdrc.cli import bridges, commands
 from kdrc.cli.helptext import ReflowingTyper
 from kdrc.cli.sweep import sweep
 
@@ -48,6 +50,7 @@ app.command()(commands.solve)
 app.command()(commands.validate)
 app.command()(sweep)
 app.command()(commands.reproduce)
+app.command()(bridges.export)
 
 
 @app.callback(invoke_without_command=True)

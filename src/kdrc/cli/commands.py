@@ -14,6 +14,7 @@ from typing import Annotated, Any
 import typer
 
 from kdrc.cli.common import (
+    SYSTEM_HELP,
     Experiment,
     Force,
     Lower,
@@ -183,8 +184,24 @@ def validate(
     ctx: typer.Context,
     directory: Annotated[Path, typer.Argument(help="Result folder (from kdrc solve).")],
     system: Annotated[
-        System | None,
-        typer.Option(help="The true system (default: the one whose column names the data has)."),
+        str | None,
+        typer.Option(
+            metavar="NAME|MODULE:OBJECT",
+            help="The true system: a built-in one (" + ", ".join(SYSTEM_HELP) + "), or your "
+            "own simulator as package.module:name, an object with step(states, actions, rng) "
+            "or a class or function that makes one (docs/data-bridges.md); default: the "
+            "built-in system whose column names the data has.",
+        ),
+    ] = None,
+    env: Annotated[
+        str | None,
+        typer.Option(
+            "--env",
+            metavar="ENV_ID",
+            help="Roll the policy out in this gymnasium environment instead (needs "
+            "kdrc[gym]); writes validation-env.json.  --rollouts is then the number of "
+            "episodes (default 100).",
+        ),
     ] = None,
     rollouts: Annotated[
         int | None,
@@ -215,6 +232,7 @@ def validate(
     Monte Carlo|, how often the Monte Carlo confidence interval covers the computed value,
     |exact value of the policy − Monte Carlo|, and the policy's gap to the optimum.
     """
+    from kdrc.cli.bridges import builtin_system, user_system, validate_env
     from kdrc.control.result import load_result
     from kdrc.control.store import read_manifest
     from kdrc.core.provenance import run_metadata
@@ -223,14 +241,31 @@ def validate(
     from kdrc.io.tables import atomic_write_text, write_table_csv
     from kdrc.validation import plan_validation
 
+    if env is not None:  # rollouts in a gymnasium environment: their own code path
+        with _errors():
+            if system is not None or cells is not None or noise_sd or noise_uniform is not None:
+                from kdrc.core.errors import InputError
+
+                raise InputError("--env: give no --system, --cells or noise option with it")
+        validate_env(ctx, directory, env, rollouts, seed, quiet)
+        return
     t0 = time.perf_counter()
     with _errors():
-        if noise_uniform is not None and system is not None:
-            _make_system(system, noise_sd, noise_uniform)  # an impossible option: say so first
+        simulator = system is not None and ":" in system
+        if simulator and (noise_sd or noise_uniform is not None):
+            from kdrc.core.errors import InputError
+
+            raise InputError("--noise-sd and --noise-uniform apply to built-in systems only")
+        builtin = None if simulator else builtin_system(system)
+        if noise_uniform is not None and builtin is not None:
+            _make_system(builtin, noise_sd, noise_uniform)  # an impossible option: say so first
         read_manifest(directory)
         result = load_result(directory)  # no progress yet: an error below is one line
-        name = _system_of_result(system, result.cme.transitions_)
-        sys_, _, noise = _make_system(name, noise_sd, noise_uniform)
+        if simulator:
+            sys_, name, noise = user_system(system, result.cme.transitions_), system, "simulator's"
+        else:
+            name = _system_of_result(builtin, result.cme.transitions_)
+            sys_, _, noise = _make_system(name, noise_sd, noise_uniform)
         plan = plan_validation(
             result,
             sys_,

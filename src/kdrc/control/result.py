@@ -167,6 +167,79 @@ class DPResult:
 
     __hash__ = None  # type: ignore[assignment]
 
+    # -- leaving kdrc (implemented in kdrc.control.export)
+    def export_policy(
+        self,
+        path,
+        grid=None,
+        rule: str | None = None,
+        *,
+        radius: float | None = None,
+        force: bool = False,
+    ):
+        """Write the policy of one radius as a standalone policy file.
+
+        The file holds the per-stage action table on the output grid (or on ``grid``),
+        the grid, the lookup rule, the action values, the format and kdrc versions and
+        a checksum; :func:`kdrc.load_policy` (numpy only) reads it back.  The format is
+        documented in ``docs/policy-format.md``.
+
+        Parameters
+        ----------
+        path : path-like
+            The file to write (atomically; an existing file only with ``force``).
+        grid : sequence of 1-D arrays, optional
+            One strictly increasing coordinate array per state dimension.  Default: the
+            output points, which must form a tensor grid.
+        rule : {"nearest", "multilinear"}, optional
+            How states between grid points get an action.  Default: nearest for a delta
+            (discrete) action kernel, multilinear for a smooth one.
+        radius : float, optional
+            Which solved radius (default the first).
+        force : bool
+
+        Returns
+        -------
+        Path
+
+        Raises
+        ------
+        InputError
+            Output points that are not a tensor grid (and no ``grid``), a bad grid or rule.
+        ResultError
+            The file exists (without ``force``) or cannot be written.
+        """
+        from kdrc.control.export import export_policy
+
+        return export_policy(self, path, grid, rule, radius=radius, force=force)
+
+    def to_dataframe(self):
+        """Values and policy at the output points as a tidy pandas DataFrame.
+
+        One row per (radius, stage, point), the columns of ``values.csv``; needs the
+        ``kdrc[pandas]`` extra (an :class:`InputError` says so otherwise).
+        """
+        from kdrc.control.export import result_dataframe
+
+        return result_dataframe(self)
+
+    def to_xarray(self):
+        """Values and policy as an xarray Dataset (dimensions radius, stage and the state
+        columns on a tensor grid, else ``point``); needs the ``kdrc[xarray]`` extra."""
+        from kdrc.control.export import result_xarray
+
+        return result_xarray(self)
+
+    def __repr__(self) -> str:
+        from kdrc.control.export import result_repr
+
+        return result_repr(self)
+
+    def _repr_html_(self) -> str:
+        from kdrc.control.export import result_repr_html
+
+        return result_repr_html(self)
+
     def policy_fn(self, radius: float | None = None) -> Callable[[int, np.ndarray], np.ndarray]:
         """The policy as a callable ``(stage, states) -> actions`` (for rollouts)."""
         r = self._radius_index(radius, None)

@@ -96,6 +96,7 @@ OWN_FILES = (
     "validation.csv",
     "validation.json",
     "validation.png",
+    "validation-env.json",
     MANIFEST,
 )
 # ------------------------------------------------------------------ writing

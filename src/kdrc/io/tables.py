@@ -8,6 +8,9 @@ state, the action and the next state are chosen by name:
   columns are read, but every row must have as many cells as the header.
 * **.npz** — one array per name: a 1-D array of length m is one column; a 2-D
   array (m, k) named ``x`` contributes k columns, named ``x[0]``, ..., ``x[k-1]``.
+* **.parquet** — read with pandas (the optional extra ``kdrc[pandas]``, which brings
+  pyarrow), then as :meth:`Transitions.from_dataframe
+  <kdrc.core.transitions.Transitions.from_dataframe>`.
 
 Every problem is reported as a :class:`~kdrc.core.errors.DataError` whose message
 names the file and, where it applies, the line number and the column, e.g.
@@ -70,7 +73,8 @@ def read_transitions(
     Parameters
     ----------
     path : path-like
-        ``*.npz`` is read with :func:`numpy.load`; anything else as CSV.
+        ``*.npz`` is read with :func:`numpy.load`, ``*.parquet`` with pandas (the
+        ``kdrc[pandas]`` extra); anything else as CSV.
     state, action, next_state : sequence of str
         Column (or array) names of the state, the action and the next state,
         in order.
@@ -119,6 +123,8 @@ def read_transitions(
     if path.is_dir():
         raise DataError(f"{path}: is a directory, expected a data file")
     wanted = [*state, *action, *next_state]
+    if path.suffix.lower() == ".parquet":
+        return _read_parquet(path, state, action, next_state)
     if path.suffix.lower() == ".npz":
         cols = _read_npz(path, wanted)
     else:
@@ -141,6 +147,24 @@ def read_transitions(
     except KdrcError as exc:
         raise DataError(f"{path}: {exc}") from exc
     return tr
+
+
+def _read_parquet(path: Path, state, action, next_state) -> Transitions:
+    from kdrc.core.sources import require
+
+    try:
+        pd = require("pandas", "pandas", f"{path}: reading a .parquet file")
+        require("pyarrow", "pandas", f"{path}: reading a .parquet file")
+    except KdrcError as exc:
+        raise DataError(str(exc)) from None
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises its own types for a damaged file
+        raise DataError(f"{path}: cannot read as Parquet: {_reason(exc)}") from exc
+    try:
+        return Transitions.from_dataframe(df, state, action, next_state)
+    except KdrcError as exc:
+        raise DataError(f"{path}: {exc}") from exc
 
 
 def _check_spreads(tr: Transitions, next_names: Sequence[str]) -> None:
