@@ -498,7 +498,9 @@ def test_the_wrap_check_finds_a_hard_wrapped_docstring():
     ]
 
 
-@pytest.mark.parametrize("command", [None, "simulate", "solve", "validate", "sweep", "reproduce"])
+@pytest.mark.parametrize(
+    "command", [None, "simulate", "solve", "validate", "sweep", "reproduce", "export"]
+)
 def test_help_paragraphs_wrap_cleanly(command):
     text = _help(app, *([command] if command else []))
     assert premature_breaks(text, 100) == [], text

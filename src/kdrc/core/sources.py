@@ -127,6 +127,7 @@ def _finite_column(col: np.ndarray, name, df) -> None:
     bad = np.flatnonzero(~np.isfinite(col))
     if bad.size:
         label = df.index[int(bad[0])]
+        label = label.item() if isinstance(label, np.generic) else label
         what = "a missing value" if np.isnan(col[bad[0]]) else f"the value {col[bad[0]]}"
         raise InputError(
             f"the DataFrame's column {name!r} has {what} at index {label!r} "

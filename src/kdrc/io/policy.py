@@ -315,10 +315,11 @@ def load_policy(path: str | os.PathLike) -> Policy:
     if not path.is_file():
         raise ResultError(f"{path}: no such policy file")
     try:
-        with np.load(path, allow_pickle=False) as archive:
+        archive = np.load(path, allow_pickle=False)
+        if not isinstance(archive, np.lib.npyio.NpzFile):
+            raise ResultError(f"{path}: not a kdrc policy file (a single array)")
+        with archive:
             arrays = {k: archive[k] for k in archive.files}
-    except AttributeError:
-        raise ResultError(f"{path}: not a kdrc policy file (a single array)") from None
     except _READ_ERRORS as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__
         raise ResultError(
