@@ -20,10 +20,12 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/kdrc reproduce tcl --out $(DEMO_OUT) --force
 
+# KDRC_REQUIRE_EXTRAS=1: the optional packages of the test extra (pandas, gymnasium,
+# minari, ...) are installed here, so their tests fail instead of skipping without them
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
+	KDRC_REQUIRE_EXTRAS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 # The fuzzed parsers (tests/test_fuzz.py) with the long budget: about 37 000 examples,
 # random (not derandomized), several minutes.  make test runs the same file with a

@@ -1,4 +1,6 @@
+import importlib
 import importlib.util
+import os
 
 import matplotlib
 import numpy as np
@@ -16,6 +18,17 @@ def pytest_configure(config):
     config.addinivalue_line(
         "markers", "cvxpy: compares against cvxpy + Clarabel; skipped where cvxpy is not installed"
     )
+
+
+def optional(name: str):
+    """Import an optional package (an extra: pandas, gymnasium, minari, ...) or skip.
+
+    Under ``make test`` (``KDRC_REQUIRE_EXTRAS=1``), which installs the test extra, a
+    missing package is an error instead: CI never skips these tests silently.
+    """
+    if os.environ.get("KDRC_REQUIRE_EXTRAS") == "1":
+        return importlib.import_module(name)
+    return pytest.importorskip(name)
 
 
 def pytest_runtest_setup(item):

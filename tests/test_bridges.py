@@ -13,13 +13,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import optional
 from kdrc import DataError, InputError, ShapeError, Transitions, read_transitions
-
-pd = pytest.importorskip("pandas")
 
 
 @pytest.fixture
-def frame(rng):
+def pd():
+    return optional("pandas")
+
+
+@pytest.fixture
+def frame(rng, pd):
     n = 60
     return pd.DataFrame(
         {
@@ -57,14 +61,14 @@ def test_from_dataframe_matches_the_csv_reader(frame, tmp_path):
     assert (a.state_names, a.action_names) == (b.state_names, b.action_names)
 
 
-def test_from_dataframe_accepts_ints_bools_and_nullable(frame):
+def test_from_dataframe_accepts_ints_bools_and_nullable(frame, pd):
     df = frame.assign(on=(frame["power"] > 0.5), level=pd.array(np.arange(60) % 3, "Int64"))
     tr = Transitions.from_dataframe(df, "temp", ["on", "level"], "temp_next")
     assert set(np.unique(tr.actions[:, 0])) == {0.0, 1.0}
     assert set(np.unique(tr.actions[:, 1])) == {0.0, 1.0, 2.0}
 
 
-def test_from_dataframe_bad_input_names_it(frame):
+def test_from_dataframe_bad_input_names_it(frame, pd):
     with pytest.raises(InputError, match=r"no column named 'tmp'.*'temp'"):
         Transitions.from_dataframe(frame, "tmp", "power", "temp_next")
     with pytest.raises(InputError, match=r"column 'label' has dtype .*expected numbers"):
@@ -102,7 +106,7 @@ def test_from_dataframe_without_pandas_says_which_extra(frame, monkeypatch):
 
 
 def test_parquet_file_reads_like_the_frame(frame, tmp_path):
-    pytest.importorskip("pyarrow")
+    optional("pyarrow")
     frame.to_parquet(tmp_path / "d.parquet")
     a = read_transitions(tmp_path / "d.parquet", ["temp"], ["power"], ["temp_next"])
     b = Transitions.from_dataframe(frame, ["temp"], ["power"], ["temp_next"])
@@ -196,8 +200,8 @@ def test_from_episodes_bad_input_names_it():
 
 def _pendulum_dataset(tmp_path, monkeypatch, episodes=3, steps=15):
     """A Minari dataset made locally with minari's own API (nothing downloaded)."""
-    gymnasium = pytest.importorskip("gymnasium")
-    minari = pytest.importorskip("minari")
+    gymnasium = optional("gymnasium")
+    minari = optional("minari")
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
@@ -269,3 +273,43 @@ def test_from_minari_refuses_what_it_cannot_read():
         Transitions.from_minari(FakeDataset())
     with pytest.raises(InputError, match="expected a Minari dataset"):
         Transitions.from_minari([1, 2])
+
+
+def test_problem_file_with_a_parquet_data_file(tmp_path, pd):
+    # kdrc solve on a .parquet data file gives the result of the same data as CSV
+    optional("pyarrow")
+    from typer.testing import CliRunner
+
+    from cli_issue_problem_file import EXAMPLE
+    from kdrc import load_result
+    from kdrc.cli.app import app
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["simulate", "tcl", "-n", "150", "--out", str(tmp_path / "tcl.csv")])
+    assert res.exit_code == 0, res.output
+    pd.read_csv(tmp_path / "tcl.csv").to_parquet(tmp_path / "tcl.parquet")
+    short = EXAMPLE.replace("horizon = 18", "horizon = 3")
+    (tmp_path / "csv.toml").write_text(short)
+    (tmp_path / "pq.toml").write_text(short.replace('"tcl.csv"', '"tcl.parquet"'))
+    for name in ("csv", "pq"):
+        res = runner.invoke(
+            app, ["solve", str(tmp_path / f"{name}.toml"), "-o", str(tmp_path / name), "-q"]
+        )
+        assert res.exit_code == 0, res.output
+    a, b = load_result(tmp_path / "csv"), load_result(tmp_path / "pq")
+    np.testing.assert_array_equal(a.values, b.values)
+    bad = short.replace('"tcl.csv"', '"tcl.parquet"').replace('state = ["temp"]', 'state = ["tmp"]')
+    (tmp_path / "bad.toml").write_text(bad)
+    res = runner.invoke(app, ["solve", str(tmp_path / "bad.toml"), "-o", str(tmp_path / "bad")])
+    assert res.exit_code == 1 and "no column named 'tmp'" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_gym_without_gymnasium_says_which_extra(monkeypatch):
+    import sys
+
+    from kdrc.gym import collect
+
+    monkeypatch.setitem(sys.modules, "gymnasium", None)
+    with pytest.raises(InputError, match=r"kdrc\[gym\]"):
+        collect("Pendulum-v1", 5)

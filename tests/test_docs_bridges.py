@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import optional
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 
@@ -26,10 +28,8 @@ def python_blocks(page: Path) -> list[str]:
 
 
 def test_data_bridges_page_runs(tmp_path, monkeypatch):
-    pytest.importorskip("pandas")
-    pytest.importorskip("gymnasium")
-    pytest.importorskip("minari")
-    pytest.importorskip("xarray")
+    for name in ("pandas", "pyarrow", "gymnasium", "minari", "xarray"):
+        optional(name)
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     blocks = python_blocks(DOCS / "data-bridges.md")

@@ -16,6 +16,7 @@ import pytest
 from scipy import stats
 from typer.testing import CliRunner
 
+from conftest import optional
 from kdrc import (
     TCL,
     Box,
@@ -30,7 +31,7 @@ from kdrc import (
     solve,
 )
 
-gymnasium = pytest.importorskip("gymnasium")
+gymnasium = optional("gymnasium")
 from gymnasium import spaces  # noqa: E402
 
 import gym_envs  # noqa: E402

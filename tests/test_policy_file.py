@@ -17,6 +17,7 @@ from scipy.interpolate import RegularGridInterpolator
 from typer.testing import CliRunner
 
 import kdrc
+from conftest import optional
 from kdrc import (
     TCL,
     Box,
@@ -266,7 +267,7 @@ def test_kdrc_export(tcl_result, tmp_path):
 
 
 def test_to_dataframe_is_values_csv(tcl_result, tmp_path):
-    pd = pytest.importorskip("pandas")
+    pd = optional("pandas")
     df = tcl_result.to_dataframe()
     d = save_result(tcl_result, tmp_path / "r", plots=False)
     csv = pd.read_csv(d / "values.csv")
@@ -277,7 +278,7 @@ def test_to_dataframe_is_values_csv(tcl_result, tmp_path):
 
 
 def test_to_xarray(tcl_result, smooth_result):
-    pytest.importorskip("xarray")
+    optional("xarray")
     ds = tcl_result.to_xarray()
     assert ds["value"].dims == ("radius", "stage", "temp")
     np.testing.assert_array_equal(ds["value"].to_numpy(), tcl_result.values)
@@ -290,7 +291,7 @@ def test_to_xarray(tcl_result, smooth_result):
 
 
 def test_to_xarray_on_points_that_are_not_a_grid(tcl_result):
-    pytest.importorskip("xarray")
+    optional("xarray")
     cme = tcl_result.cme
     pts = np.array([[19.5], [21.0], [20.2]])  # a grid in 1-D: any distinct points are
     res = solve(TCL_PROBLEM, cme, points=pts)
