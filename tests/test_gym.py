@@ -286,3 +286,24 @@ def test_validate_user_simulator(tcl_solved, monkeypatch):
         runner.invoke(app, [*args, "--system", "gym_envs:TCLSimulator", "--noise-sd", "0.1"]),
         "built-in systems only",
     )
+
+
+def test_validate_env_on_pendulum(tmp_path):
+    # a classic-control env end to end: data from Pendulum-v1 with three torques, a
+    # safety problem (|ω| <= 6), the result saved, then `kdrc validate --env Pendulum-v1`
+    torques = np.array([-2.0, 0.0, 2.0], dtype=np.float32)
+    pick = np.random.default_rng(0)
+    tr = collect("Pendulum-v1", 300, policy=lambda o: torques[pick.integers(3)][None], seed=0)
+    prob = SafetyProblem(
+        horizon=3, actions=[[-2.0], [0.0], [2.0]], safe_set=Box((-1.0, -1.0, -6.0), (1.0, 1.0, 6.0))
+    )
+    res = solve(prob, ConditionalMeanEmbedding().fit(tr), points=tr.states[:5])
+    d = save_result(res, tmp_path / "pendulum", plots=False)
+    out = runner.invoke(app, ["validate", str(d), "--env", "Pendulum-v1", "--rollouts", "6"])
+    assert out.exit_code == 0, out.output
+    (row,) = json.loads((d / "validation-env.json").read_text())["radii"]
+    again = rollout("Pendulum-v1", res, 6, seed=0)
+    assert row["estimate"] == again.estimate and row["mean_return"] == pytest.approx(
+        float(again.returns.mean())
+    )
+    assert 0.0 <= row["lower"] <= row["estimate"] <= row["upper"] <= 1.0

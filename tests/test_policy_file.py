@@ -261,6 +261,23 @@ def test_kdrc_export(tcl_result, tmp_path):
     assert (pol.rule, pol.radius) == ("multilinear", 0.02)
     res = runner.invoke(app, ["export", str(tmp_path / "none"), "--out", str(out), "--force"])
     assert res.exit_code == 1 and "no such result folder" in res.stderr
+    # on a grid of its own: 11 points from 19 to 21 (default box: the output points')
+    args = ["export", str(d), "--out", str(out), "--force", "-q", "--points", "11"]
+    assert runner.invoke(app, [*args, "--lower", "19", "--upper", "21"]).exit_code == 0
+    pol = load_policy(out)
+    x = np.linspace(19, 21, 11)
+    np.testing.assert_array_equal(pol.axes[0], x)
+    np.testing.assert_array_equal(pol(3, x), tcl_result.policy(3, x))
+    assert runner.invoke(app, args).exit_code == 0
+    np.testing.assert_array_equal(load_policy(out).axes[0], np.linspace(18, 23, 11))
+    for bad, msg in (
+        (["--points", "2.5"], "whole numbers"),
+        (["--points", "3,4"], "1 state dimension"),
+        (["--lower", "19"], "go with --points"),
+        (["--points", "3", "--lower", "22", "--upper", "19"], "must be below"),
+    ):
+        res = runner.invoke(app, ["export", str(d), "--out", str(out), "--force", *bad])
+        assert res.exit_code == 1 and msg in res.stderr, res.stderr
 
 
 # -------------------------------------------------------- tables and the repr

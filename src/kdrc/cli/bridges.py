@@ -163,6 +163,47 @@ def validate_env(
 # ------------------------------------------------------------------------- export
 
 
+def _export_grid(result, points, lower, upper) -> Any:
+    """The axes of ``--points`` (None: the output grid)."""
+    import numpy as np
+
+    from kdrc.cli.common import _floats
+    from kdrc.core.errors import InputError
+
+    if points is None:
+        if lower or upper:
+            raise InputError("--lower and --upper go with --points")
+        return None
+    d = result.cme.transitions_.state_dim
+
+    def per_dim(values, option):
+        v = _floats(values, option)
+        if v is None:
+            return None
+        if len(v) not in (1, d):
+            raise InputError(f"{option}: the result has {d} state dimension(s); got {len(v)}")
+        return np.broadcast_to(np.asarray(v, dtype=float), (d,))
+
+    n = per_dim(points, "--points")
+    if np.any(n != np.round(n)) or np.any(n < 1):
+        raise InputError(f"--points: expected whole numbers >= 1, got {list(n)}")
+    safe = result.problem.state_sets.get("safe_set")
+    box = None
+    if result.points.size:
+        box = result.points.min(axis=0), result.points.max(axis=0)
+    elif safe is not None and hasattr(safe, "lower"):
+        box = np.asarray(safe.lower, dtype=float), np.asarray(safe.upper, dtype=float)
+    lo, hi = per_dim(lower, "--lower"), per_dim(upper, "--upper")
+    if (lo is None or hi is None) and box is None:
+        raise InputError("--points: give --lower and --upper (no output points, no box safe set)")
+    lo = box[0] if lo is None else lo
+    hi = box[1] if hi is None else hi
+    for j in range(d):
+        if not lo[j] < hi[j] and n[j] > 1:
+            raise InputError(f"--lower {lo[j]:g} must be below --upper {hi[j]:g} (dimension {j})")
+    return [np.linspace(lo[j], hi[j], int(n[j])) for j in range(d)]
+
+
 def export(
     directory: Annotated[Path, typer.Argument(help="Result folder (from kdrc solve).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Policy file to write (.npz).")],
@@ -176,12 +217,33 @@ def export(
             "multilinear for a smooth action kernel)."
         ),
     ] = None,
+    points: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="N[,N...]",
+            help="Export on a grid of N points per state dimension (one value for all, or "
+            "one per dimension) from --lower to --upper, instead of the output grid.",
+        ),
+    ] = None,
+    lower: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="X[,X...]",
+            help="Lower corner of the --points grid (default: the output points' smallest "
+            "coordinates, else the safe set's corner).",
+        ),
+    ] = None,
+    upper: Annotated[
+        list[str] | None,
+        typer.Option(metavar="X[,X...]", help="Upper corner of the --points grid (as --lower)."),
+    ] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing policy file.")] = False,
     quiet: Quiet = False,
 ) -> None:
     """Write a result's policy as a standalone policy file that numpy alone can load.
 
-    The file holds the per-stage action table on the result's output grid, the grid,
+    The file holds the per-stage action table on the result's output grid (or on the
+    --points grid), the grid,
     the lookup rule, the action values, the format and kdrc versions and a checksum
     (docs/policy-format.md); kdrc.load_policy(FILE) returns policy(stage, states).
     """
@@ -192,8 +254,9 @@ def export(
     with _errors():
         read_manifest(directory)
         result = load_result(directory)
+        grid = _export_grid(result, points, lower, upper)
         path = result.export_policy(
-            out, rule=None if rule is None else str(rule), radius=radius, force=force
+            out, grid, rule=None if rule is None else str(rule), radius=radius, force=force
         )
         if not quiet:
             _print_err(f"wrote {path}: {load_policy(path)!r}")
