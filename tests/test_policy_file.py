@@ -332,3 +332,19 @@ def test_repr_is_short(tcl_result):
     assert "SafetyProblem" in text and "300 transitions" in text and "radii [0.0, 0.02]" in text
     html = tcl_result._repr_html_()
     assert html.startswith("<div>") and "SafetyProblem" in html
+
+
+def test_load_policy_imports_numpy_and_nothing_heavy(tcl_result, tmp_path):
+    import subprocess
+    import sys
+
+    path = tcl_result.export_policy(tmp_path / "p.npz")
+    code = (
+        "import sys, kdrc; p = kdrc.load_policy(sys.argv[1]); p(0, [20.0]); "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & "
+        "{'scipy', 'matplotlib', 'pandas', 'typer', 'rich', 'pydantic', 'csv', 'tempfile'}))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
