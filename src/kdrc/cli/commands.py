@@ -262,7 +262,8 @@ def validate(
         read_manifest(directory)
         result = load_result(directory)  # no progress yet: an error below is one line
         if simulator:
-            sys_, name, noise = user_system(system, result.cme.transitions_), system, "simulator's"
+            sys_, name = user_system(system, result.cme.transitions_), system
+            noise = "the simulator's own"
         else:
             name = _system_of_result(builtin, result.cme.transitions_)
             sys_, _, noise = _make_system(name, noise_sd, noise_uniform)
