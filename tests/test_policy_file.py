@@ -13,6 +13,8 @@ import zipfile
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.interpolate import RegularGridInterpolator
 from typer.testing import CliRunner
 
@@ -36,6 +38,7 @@ from kdrc import (
 )
 from kdrc.cli.app import app
 from kdrc.io.policy import FORMAT_VERSION, checksum, grid_axes
+from test_docs_bridges import loader_from_docs
 
 AXIS = np.linspace(18.0, 23.0, 201)
 TCL_PROBLEM = SafetyProblem(horizon=5, actions=[[0.0], [1.0]], safe_set=Box((19.0,), (22.0,)))
@@ -348,3 +351,63 @@ def test_load_policy_imports_numpy_and_nothing_heavy(tcl_result, tmp_path):
         [sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+@settings(max_examples=30, deadline=None)
+@given(data=st.data())
+def test_lookup_rules_on_random_tables(data, tmp_path_factory):
+    # random grids (1-3 dimensions, axes of 1-5 points), tables and states (inside and
+    # outside the box) against brute force (nearest: the closest coordinate per axis,
+    # the lower one on a tie) and scipy's RegularGridInterpolator (multilinear, on the
+    # clamped states; an axis of one point is constant along it); the docs' loader too
+    from kdrc.io.policy import write_policy
+
+    d = data.draw(st.integers(1, 3))
+    sizes = [data.draw(st.integers(1, 5)) for _ in range(d)]
+    seed = data.draw(st.integers(0, 2**31))
+    rng = np.random.default_rng(seed)
+    axes = [np.sort(rng.choice(np.arange(-10, 11), n, replace=False)).astype(float) for n in sizes]
+    K, N = int(rng.integers(1, 4)), int(rng.integers(1, 3))
+    acts = rng.normal(size=(K, 2))
+    table = rng.integers(0, K, size=(N, *sizes))
+    X = rng.uniform(-12, 12, size=(50, d))
+    X[:10] = np.column_stack([rng.choice(a, 10) for a in axes])
+    mid = [(a[:-1] + a[1:]) / 2 for a in axes]  # ties: exactly halfway between points
+    X[10:15] = np.column_stack(
+        [rng.choice(m, 5) if m.size else a[:1].repeat(5) for m, a in zip(mid, axes, strict=True)]
+    )
+    folder = tmp_path_factory.mktemp("lookup")
+    load_docs, _ = loader_from_docs()
+    for rule in ("nearest", "multilinear"):
+        path = write_policy(
+            folder / f"{rule}.npz",
+            axes,
+            table,
+            acts,
+            rule=rule,
+            state_names=[f"x{j}" for j in range(d)],
+            action_names=["u", "v"],
+            radius=0.0,
+        )
+        pol, docs = load_policy(path), load_docs(path)
+        for k in range(N):
+            got = pol(k, X)
+            np.testing.assert_allclose(docs(k, X), got, rtol=0, atol=1e-12)
+            if rule == "nearest":
+                idx = tuple(
+                    np.argmin(np.abs(X[:, j, None] - a[None, :]), axis=1)
+                    for j, a in enumerate(axes)
+                )
+                np.testing.assert_array_equal(got, acts[table[k][idx]])
+                continue
+            Xc = np.column_stack([np.clip(X[:, j], a[0], a[-1]) for j, a in enumerate(axes)])
+            keep = [j for j, a in enumerate(axes) if a.size > 1]
+            values = acts[table[k]]  # (*sizes, 2)
+            for j in sorted(set(range(d)) - set(keep), reverse=True):
+                values = values.take(0, axis=j)
+            if not keep:
+                np.testing.assert_allclose(got, np.broadcast_to(values, got.shape), atol=1e-12)
+                continue
+            for c in range(2):
+                ref = RegularGridInterpolator([axes[j] for j in keep], values[..., c])
+                np.testing.assert_allclose(got[:, c], ref(Xc[:, keep]), rtol=0, atol=1e-12)
