@@ -103,6 +103,7 @@ OWN_FILES = (
     "validation.csv",
     "validation.json",
     "validation.png",
+    "validation-env.json",
     MANIFEST,
 )
 # ------------------------------------------------------------------ writing
