@@ -57,14 +57,17 @@ def _accepted(config_path: Path, limit: str) -> tuple[bool, str, float, float]:
     real = resources.check
 
     def spy(needs, **kw):
-        if not seen:  # the first check is the solve's; a later one asks about a fallback
+        if not seen:  # the first is the solve's check; a later one asks about a fallback
             seen.extend(needs)
         return real(needs, **kw)
 
-    resources.check = spy
     warnings.simplefilter("ignore", KdrcResourceWarning)  # the run's own warnings
     try:
-        config.check_resources()
+        config.check_resources()  # the grid alone (counted below), before the data
+    except ResourceError as exc:
+        return False, str(exc), 0.0, 0.0
+    resources.check = spy
+    try:
         _check_resources(
             config,
             tr,

@@ -374,3 +374,34 @@ def test_unbounded_sets_are_drawn_over_the_points_without_warnings(cme, results_
         assert edges == [((-1.1, 1.1), (-0.5, -0.5))]  # the one finite edge, y = -0.5
         assert not [p for p in ax.patches if isinstance(p, Rectangle)]
         assert ax.get_ylim()[1] < 2.0
+
+
+def test_1d_plots_of_many_points_draw_an_even_sample_with_both_ends(safety):
+    # many output points: the curve and the policy mesh are thinned to MAX_PLOT_POINTS
+    # in sorted order (both ends kept); every drawn value is the result's own
+    import dataclasses
+
+    from kdrc.io.plots import MAX_PLOT_POINTS
+
+    G = 3 * MAX_PLOT_POINTS + 7
+    rng = np.random.default_rng(0)
+    P = rng.uniform(18.0, 23.0, (G, 1))
+    R, N1 = safety.values.shape[:2]
+    many = dataclasses.replace(
+        safety,
+        points=P,
+        values=rng.uniform(0, 1, (R, N1, G)),
+        policy_index=rng.integers(0, 2, (R, N1 - 1, G)),
+    )
+    _, ax = new_figure()
+    plot_values(many, ax=ax)
+    x = ax.lines[0].get_xdata()
+    assert len(x) <= MAX_PLOT_POINTS and (x[0], x[-1]) == (P.min(), P.max())
+    assert np.all(np.diff(x) >= 0)
+    idx = np.searchsorted(np.sort(P[:, 0]), x)
+    order = np.argsort(P[:, 0], kind="stable")
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), many.values[0, 0][order[idx]])
+    _, ax = new_figure()
+    plot_policy(many, ax=ax)
+    (mesh,) = [c for c in ax.collections if isinstance(c, QuadMesh)]
+    assert mesh.get_array().size == (N1 - 1) * len(x)

@@ -134,6 +134,10 @@ def values_table(result) -> tuple[list[str], list[list]]:
     return header, rows
 
 
+#: Rows of values.csv formatted at a time (a few MB of text).
+CSV_BLOCK_ROWS = 2**15
+
+
 def _cells(column: np.ndarray) -> list[str]:
     """CSV cells of a 1-D array, as :func:`kdrc.io.tables.table_csv` writes them
     (floats by ``repr``, so they read back exactly; NaN as an empty cell)."""
@@ -143,11 +147,12 @@ def _cells(column: np.ndarray) -> list[str]:
 
 
 def values_csv_chunks(result) -> Iterator[str]:
-    """The text of ``values.csv`` in pieces, one (radius, stage) block of rows at a time.
+    """The text of ``values.csv`` in pieces of at most :data:`CSV_BLOCK_ROWS` rows.
 
     The same text as ``table_csv(*values_table(result))``, but each point's and each
     action's cells are formatted once and each value once, not cell by cell: about
-    ten times faster, and the memory of one block (a horizon of 10⁵ writes 10⁷ rows).
+    ten times faster, in the memory of one piece and the points' cells (a horizon of
+    10⁵ writes 10⁷ rows).
     """
     tr = result.cme.transitions_
     acts = np.asarray(result.problem.action_array)
@@ -164,14 +169,16 @@ def values_csv_chunks(result) -> Iterator[str]:
     for r in range(R):
         for k in range(N1):
             head = f"{radii[r]},{k},"
-            values = _cells(result.values[r, k])
-            if k < N1 - 1:
-                tail = [actions[i] for i in result.policy_index[r, k].tolist()]
-            else:
-                tail = [empty] * G
-            yield "".join(
-                f"{head}{p},{v},{a}\n" for p, v, a in zip(points, values, tail, strict=True)
-            )
+            for lo in range(0, G, CSV_BLOCK_ROWS):
+                sl = slice(lo, lo + CSV_BLOCK_ROWS)
+                values = _cells(result.values[r, k, sl])
+                if k < N1 - 1:
+                    tail = [actions[i] for i in result.policy_index[r, k, sl].tolist()]
+                else:
+                    tail = [empty] * len(values)
+                yield "".join(
+                    f"{head}{p},{v},{a}\n" for p, v, a in zip(points[sl], values, tail, strict=True)
+                )
 
 
 def _embedding_info(cme) -> dict:

@@ -68,6 +68,20 @@ def _axes(ax):
     return plt.subplots(layout="constrained")[1]
 
 
+#: 1-D plots draw at most this many points (evenly spaced in sorted order, both ends
+#: kept): a figure a few hundred pixels wide shows no more, and a policy mesh over
+#: 10⁶ points would take more memory than the solve.
+MAX_PLOT_POINTS = 4000
+
+
+def _sorted_sample(x: np.ndarray, limit: int = MAX_PLOT_POINTS) -> np.ndarray:
+    """Indices that sort ``x``, thinned evenly to at most ``limit`` (ends kept)."""
+    order = np.argsort(x, kind="stable")
+    if order.size <= limit:
+        return order
+    return order[np.unique(np.linspace(0, order.size - 1, limit).round().astype(int))]
+
+
 def _window(points, dim: int) -> tuple[float, float]:
     """The span of the plotted points along ``dim``, widened by 5 % on each side (by
     0.5, or 5 % of the magnitude, when the points do not spread)."""
@@ -193,7 +207,7 @@ def plot_values(
         if shade:
             _shade(ax, result.problem, P)
         x = P[:, 0]
-        order = np.argsort(x)
+        order = _sorted_sample(x)
         for i, r in enumerate(result.radii):
             ax.plot(x[order], result.values[i, stage][order], marker="o", ms=3, label=f"ε = {r:g}")
         ax.set_xlabel(tr.state_names[0])
@@ -255,7 +269,7 @@ def plot_policy(result, ax=None, *, radius: float | None = None, stage: int = 0,
     P = np.asarray(result.points)
     if d == 1:
         x = P[:, 0]
-        order = np.argsort(x)
+        order = _sorted_sample(x)
         stages = np.arange(pol.shape[0])
         ax.pcolormesh(stages, x[order], pol[:, order].T, cmap=cmap, norm=norm, shading="nearest")
         ax.set_xlabel("stage")
