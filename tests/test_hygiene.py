@@ -168,10 +168,25 @@ def test_cli_1e308_from_a_real_terminal_prints_no_numpy_warning(tmp_path):
 def test_cli_refuses_an_action_the_data_never_took(tmp_path):
     x, a, xn = _columns(actions=(0.0, 2.0))
     data = _csv(tmp_path / "d.csv", x, a, xn)
+    # the automatic action kernel is told the problem's actions: 1 is not a data level,
+    # so a smooth kernel, whose support count at 1 (half-way between 0 and 2) is 0
     _assert_one_line_error(
         _cli_solve(tmp_path, data),
-        "problem action [1.0] never occurs in the data's actions [[0.0], [2.0]]",
-        "delta action kernel",
+        "problem action [1.0] is outside the data's support: effective count ",
+        "under the gaussian action kernel",
+        "no value is computed from no data",
+    )
+    # the explicit delta kernel: no transition took 1
+    problem = tmp_path / "problem.toml"
+    problem.write_text(
+        PROBLEM.format(data=data.name, actions="[[0.0], [1.0]]")
+        + '\n[kernel]\naction = { type = "delta" }\n'
+    )
+    res = CliRunner().invoke(app, ["solve", str(problem), "--out", str(tmp_path / "o2"), "-q"])
+    _assert_one_line_error(
+        res,
+        "problem action [1.0] is outside the data's support: effective count 0 < threshold 5",
+        "the data's actions are [[0.0], [2.0]]",
     )
     # the same data with the actions they hold solve
     res = _cli_solve(tmp_path, data, actions="[[0.0], [2.0]]")
@@ -239,38 +254,50 @@ PROBLEM_01 = SafetyProblem(horizon=3, actions=((0.0,), (1.0,)), safe_set=Box([19
 
 def test_solve_refuses_a_problem_action_the_data_never_took():
     cme = _fit(*_columns(actions=(0.0, 2.0)))
+    assert cme.action_summary()["kernel"] == "delta"  # two repeated levels, no hint
     with pytest.raises(InputError) as info:
         solve(PROBLEM_01, cme)
     msg = str(info.value)
     assert msg.startswith(
-        "problem action [1.0] never occurs in the data's actions [[0.0], [2.0]] "
-        "(delta action kernel): "
+        "problem action [1.0] is outside the data's support: effective count 0 < threshold 5 "
+        "(the delta action kernel counts the transitions that took exactly this action; "
+        "the data's actions are [[0.0], [2.0]]); no value is computed from no data: "
     ), msg
     # one action only in the data, two in the problem: the zero-variance action case
-    with pytest.raises(InputError, match=r"\[1\.0\] never occurs .* \[\[0\.0\]\]"):
+    with pytest.raises(InputError, match=r"\[1\.0\] is outside .* \[\[0\.0\]\]\)"):
         solve(PROBLEM_01, _fit(*_columns(actions=(0.0,))))
 
 
-def test_many_missing_actions_are_listed_and_the_data_actions_truncated():
-    cme = _fit(*_columns(actions=tuple(float(v) for v in range(12))))
+def test_many_missing_actions_are_counted_and_the_data_actions_truncated():
+    cme = _fit(*_columns(actions=tuple(float(v) for v in range(12))), kernel=_DELTA)
     problem = SafetyProblem(horizon=2, actions=((0.5,), (1.0,), (7.5,)), safe_set=Box([19], [22]))
     with pytest.raises(InputError) as info:
         solve(problem, cme)
     msg = str(info.value)
-    assert msg.startswith("problem actions [0.5], [7.5] never occur in the data's actions ")
-    assert "[9.0], ...] (12 distinct)" in msg
+    assert msg.startswith("problem action [0.5] is outside the data's support: effective count 0")
+    # 1.0 is a data level, but only 3 of the 40 transitions took it (< 5); 7.5 none
+    assert "[9.0], ...] (12)) (and 2 more problem action(s))" in msg
 
 
-@pytest.mark.parametrize(
-    "kernel",
-    [
-        StateActionKernel(Gaussian(50.0), Gaussian(1.0)),  # not a delta: weights are not 0
-        StateActionKernel(Gaussian(50.0), Delta(), combine="sum"),  # the state kernel weighs
-    ],
-)
-def test_other_action_kernels_are_not_checked(kernel):
+_DELTA = StateActionKernel(Gaussian(50.0), Delta())
+
+
+@pytest.mark.parametrize("action", [Gaussian(1.0), Delta()])
+def test_the_support_check_covers_smooth_and_delta_kernels(action):
+    # data at {0, 2}, problem {0, 1}: the smooth kernel's count at 1 is taken at a length
+    # scale of at most 0.1 std (here 0.1), so it is e^-50 per transition, not the wide
+    # kernel's e^-0.5
+    kernel = StateActionKernel(Gaussian(50.0), action)
+    with pytest.raises(InputError, match=r"problem action \[1\.0\] is outside the data's"):
+        solve(PROBLEM_01, _fit(*_columns(actions=(0.0, 2.0)), kernel=kernel))
+
+
+def test_the_sum_kernel_is_not_checked():
+    # the state kernel weighs every transition in k_X + k_A
+    kernel = StateActionKernel(Gaussian(50.0), Delta(), combine="sum")
     result = solve(PROBLEM_01, _fit(*_columns(actions=(0.0, 2.0)), kernel=kernel))
     assert np.all(np.isfinite(result.values))
+    assert result.metadata["action_kernel"]["support"]["checked"] is False
 
 
 def test_solve_refuses_problem_actions_and_points_beyond_the_limit():

@@ -35,7 +35,8 @@ from kdrc.core.errors import (
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import check_is_fitted
 from kdrc.embedding.cme import ConditionalMeanEmbedding
-from kdrc.kernels.base import Delta
+from kdrc.embedding.actions import is_delta_choice
+from kdrc.kernels.base import AutoAction, Delta
 
 __all__ = ["solve_config"]
 
@@ -98,11 +99,11 @@ def solve_config(
             raise InputError("solve_config: the given embedding was fitted to other transitions")
     else:
         cme = config.build_embedding(tr)
-        _check_resources(config, tr, cme, points.shape[0], ambiguity)
+        _check_resources(config, tr, cme, points.shape[0], ambiguity, problem.action_array)
         if progress is not None:
             progress("fit", 0, 1)
         try:
-            cme.fit(tr)
+            cme.fit(tr, actions=problem.action_array)
         except ConfigError:
             raise
         except KdrcError as exc:
@@ -117,7 +118,9 @@ def solve_config(
     return result
 
 
-def _check_resources(config: Config, tr: Transitions, cme, points: int, ambiguity) -> None:
+def _check_resources(
+    config: Config, tr: Transitions, cme, points: int, ambiguity, actions=None
+) -> None:
     """Refuse (or warn about) the fit and the DP before fitting (:mod:`kdrc.core.resources`).
 
     The Gram blocks are the data's distinct actions when the kernel is a product with a
@@ -127,7 +130,12 @@ def _check_resources(config: Config, tr: Transitions, cme, points: int, ambiguit
     """
     m = tr.m
     kernel = cme.kernel
-    delta = kernel is None or (kernel.combine == "product" and isinstance(kernel.action, Delta))
+    action = AutoAction() if kernel is None else kernel.action
+    if isinstance(action, AutoAction):  # what the fit will choose
+        delta = is_delta_choice(action, tr.actions, actions)[0]
+    else:
+        delta = isinstance(action, Delta)
+    delta = delta and (kernel is None or kernel.combine == "product")
     blocks = [m]
     if delta:
         blocks = [int(c) for c in np.unique(tr.actions, axis=0, return_counts=True)[1]]

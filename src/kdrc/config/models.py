@@ -44,14 +44,14 @@ from kdrc.config.specs import (
     spec_model,
     unknown_key,
 )
-from kdrc.core.errors import ConfigError, KdrcError
-from kdrc.core.problems import Box, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
+from kdrc.core.errors import ConfigError, InputError, KdrcError
+from kdrc.core.problems import Box, action_grid, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import MAX_MAGNITUDE
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.embedding.rkhs import RKHSNorm
 from kdrc.embedding.selection import default_state_kernel
-from kdrc.kernels.base import KERNELS, StateActionKernel, kernel_from_dict
+from kdrc.kernels.base import KERNELS, AutoAction, StateActionKernel, kernel_from_dict
 from kdrc.kernels.features import Nystrom, RandomFourier
 
 __all__ = [
@@ -146,24 +146,76 @@ FileName = Annotated[
 ]
 
 
+_ACTION_GRID_KEYS = ("lower", "upper", "points")
+
+
+def _action_grid(v: dict) -> list:
+    """The actions of ``actions = { lower = [...], upper = [...], points = [...] }``."""
+    for k in v:
+        if k not in _ACTION_GRID_KEYS:
+            raise unknown_key(k, _ACTION_GRID_KEYS, " (an action grid has lower, upper, points)")
+    for k in _ACTION_GRID_KEYS:
+        if k not in v:
+            raise fail("missing (an action grid needs lower, upper and points)", key=k)
+    try:
+        grid = action_grid(v["lower"], v["upper"], v["points"])
+    except InputError as exc:
+        raise fail(str(exc).removeprefix("action grid: ")) from None
+    return [list(a) for a in grid]
+
+
 def _actions(v: Any) -> Any:
+    if isinstance(v, dict):
+        return _action_grid(v)
     if not isinstance(v, list | tuple) or not v:
-        raise fail(f"expected a non-empty list of actions like [[0.0], [1.0]], {got(v)}")
+        raise fail(
+            "expected a non-empty list of actions like [[0.0], [1.0]] or a grid "
+            f"{{ lower = [...], upper = [...], points = [...] }}, {got(v)}"
+        )
     return [[a] if isinstance(a, int | float) and not isinstance(a, bool) else a for a in v]
 
 
-#: Actions: a list of actions, each a list of numbers (a number: a 1-D action).
+#: Actions: a list of actions, each a list of numbers (a number: a 1-D action), or a
+#: table ``{ lower, upper, points }`` that discretises a box (:func:`action_grid`; the
+#: written form is the list it makes).
 Actions = Annotated[
     tuple[tuple[Float, ...], ...],
     BeforeValidator(_actions),
     AfterValidator(lambda v: _distinct(v, "actions")),
     WithJsonSchema(
         {
-            "type": "array",
-            "minItems": 1,
-            "items": {
-                "anyOf": [{"type": "number"}, {"type": "array", "items": {"type": "number"}}]
-            },
+            "anyOf": [
+                {
+                    "type": "array",
+                    "minItems": 1,
+                    "items": {
+                        "anyOf": [
+                            {"type": "number"},
+                            {"type": "array", "items": {"type": "number"}},
+                        ]
+                    },
+                },
+                {
+                    "type": "object",
+                    "description": "a box of actions discretised as a tensor grid",
+                    "properties": {
+                        "lower": {"type": "array", "items": {"type": "number"}, "minItems": 1},
+                        "upper": {"type": "array", "items": {"type": "number"}, "minItems": 1},
+                        "points": {
+                            "anyOf": [
+                                {"type": "integer", "minimum": 1},
+                                {
+                                    "type": "array",
+                                    "items": {"type": "integer", "minimum": 1},
+                                    "minItems": 1,
+                                },
+                            ]
+                        },
+                    },
+                    "required": ["lower", "upper", "points"],
+                    "additionalProperties": False,
+                },
+            ]
         }
     ),
 ]
@@ -257,14 +309,18 @@ class KernelConfig(Section):
 
     def build(self, transitions: Transitions | None = None) -> StateActionKernel:
         """The state-action kernel; a missing state kernel needs the transitions."""
-        defaults = StateActionKernel.__dataclass_fields__
         if self.state is not None:
             ks = self.state.build()
         elif transitions is not None:
             ks = default_state_kernel(transitions.next_states)
         else:
             raise ConfigError("the default state kernel depends on the data: give transitions")
-        ka = self.action.build() if self.action is not None else defaults["action"].default
+        ka = self.action.build() if self.action is not None else AutoAction()
+        if isinstance(ks, AutoAction):
+            raise ConfigError(
+                "kernel.state: 'auto' is an action kernel; give a state kernel (e.g. "
+                '{ type = "gaussian" }) or leave kernel.state out for the default'
+            )
         return StateActionKernel(ks, ka, self.combine)
 
 

@@ -30,6 +30,7 @@ from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.problems import CostProblem, Problem, ReachAvoidProblem, SafetyProblem
 from kdrc.core.provenance import run_metadata
 from kdrc.core.validation import as_matrix, check_is_fitted, check_magnitude
+from kdrc.embedding.actions import ActionSupport, check_action_support
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import Delta, row_blocks
 
@@ -40,7 +41,9 @@ __all__ = ["DEFAULT_CACHE_BYTES", "DPResult", "solve"]
 DEFAULT_CACHE_BYTES = 1536 * 2**20
 
 
-def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding, points=None) -> None:
+def _check_compatible(
+    problem: Problem, cme: ConditionalMeanEmbedding, points=None
+) -> ActionSupport:
     """Check that ``problem`` (and the output ``points``) can be solved with ``cme``'s data.
 
     Raises
@@ -52,11 +55,16 @@ def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding, points=No
         (:data:`~kdrc.core.validation.MAX_MAGNITUDE`, the data's own limit):
         its squared distances to the data would overflow.
     InputError
-        With a delta action kernel in a product (the default), a problem action
-        that never occurs in the data: every transition's kernel weight for it
-        is 0, so its expectation would be 0 whatever the value function (a
-        silently wrong value).  Other action kernels (and a delta in a sum,
-        where the state kernel still weighs the data) are not checked.
+        A problem action outside the data's support: its effective count under the
+        action kernel is below the threshold (:mod:`kdrc.embedding.actions`; for the
+        delta kernel, no transition took it), so its value would be computed from
+        (almost) no data.  Sums ``k_X + k_A`` and non-stationary action kernels are not
+        checked.
+
+    Returns
+    -------
+    ActionSupport
+        The effective counts (recorded in the result's metadata).
     """
     check_is_fitted(cme)
     tr = cme.transitions_
@@ -73,34 +81,7 @@ def _check_compatible(problem: Problem, cme: ConditionalMeanEmbedding, points=No
     check_magnitude(problem.action_array, "problem actions", tr.action_names)
     if points is not None:
         check_magnitude(as_matrix(points, "points", tr.state_dim), "output points", tr.state_names)
-    kernel = cme.kernel_
-    if kernel.combine == "product" and isinstance(kernel.action, Delta):
-        _check_actions_occur(problem.action_array, tr.actions)
-
-
-def _check_actions_occur(actions: np.ndarray, data_actions: np.ndarray, shown: int = 10) -> None:
-    """Raise :class:`InputError` naming the problem actions absent from ``data_actions``.
-
-    Equality is the delta kernel's: exact, coordinate by coordinate.
-    """
-    seen = np.unique(data_actions, axis=0)
-    occurs = (actions[:, None, :] == seen[None, :, :]).all(axis=2).any(axis=1)
-    if occurs.all():
-        return
-    missing = actions[~occurs].tolist()
-    listed = seen[:shown].tolist()
-    data = str(listed) if len(seen) <= shown else f"{str(listed)[:-1]}, ...] ({len(seen)} distinct)"
-    what = (
-        f"problem action {missing[0]}"
-        if len(missing) == 1
-        else f"problem actions {', '.join(map(str, missing))}"
-    )
-    verb = "never occurs" if len(missing) == 1 else "never occur"
-    raise InputError(
-        f"{what} {verb} in the data's actions {data} (delta action kernel): no transition "
-        "carries any weight for it, so its value would be computed from nothing; remove it "
-        "from the problem's actions or record transitions that take it"
-    )
+    return check_action_support(cme.kernel_, tr.actions, problem.action_array, seed=cme.seed)
 
 
 def _check_resources(problem, cme, bound, G: int, E: int, ambiguity, cache_bytes: int) -> None:
@@ -165,7 +146,7 @@ def solve(
     t0 = time.perf_counter()
     if not isinstance(problem, SafetyProblem | ReachAvoidProblem | CostProblem):
         raise InputError(f"unknown problem type {type(problem).__name__}")
-    _check_compatible(problem, cme, points)
+    support = _check_compatible(problem, cme, points)
     ambiguity = ambiguity or Nominal()
     bound = ambiguity.bind(cme, problem.action_array)
     tr = cme.transitions_
@@ -263,5 +244,9 @@ def solve(
         ),
         diagnostics=bound.diagnostics(),
         calibration=bound.calibration,
-        metadata={**run_metadata(), "solve_seconds": round(time.perf_counter() - t0, 6)},
+        metadata={
+            **run_metadata(),
+            "solve_seconds": round(time.perf_counter() - t0, 6),
+            "action_kernel": {**cme.action_summary(), "support": support.to_dict()},
+        },
     )

@@ -99,6 +99,91 @@ def _actions(actions) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(r) for r in arr.tolist())
 
 
+#: Most actions :func:`action_grid` makes (the DP's work grows with their number).
+MAX_GRID_ACTIONS = 100_000
+
+
+def action_grid(lower, upper, points) -> tuple[tuple[float, ...], ...]:
+    """A finite action set that discretises the box ``[lower, upper]`` as a tensor grid.
+
+    ``points[d]`` values evenly spaced on ``[lower[d], upper[d]]`` (ends included) in
+    each dimension, the last dimension varying fastest; what the problem file's
+    ``actions = { lower = [...], upper = [...], points = [...] }`` gives.
+
+    Parameters
+    ----------
+    lower, upper : sequence of float
+        The box, one bound per action dimension, ``lower[d] < upper[d]``; equal bounds
+        are allowed only with ``points[d] = 1`` (a fixed coordinate).
+    points : int or sequence of int
+        Values per dimension (>= 1); one integer serves every dimension.
+
+    Returns
+    -------
+    tuple of tuple of float
+        The actions, ``prod(points)`` of them.
+
+    Raises
+    ------
+    InputError
+        Bounds that are not finite numbers, of other lengths, or not increasing;
+        counts that are not integers >= 1; more than :data:`MAX_GRID_ACTIONS` actions.
+
+    Examples
+    --------
+    >>> action_grid([0.0], [1.0], [5])
+    ((0.0,), (0.25,), (0.5,), (0.75,), (1.0,))
+    """
+
+    def numbers(v, name: str) -> list[float]:
+        vals = [v] if isinstance(v, int | float | np.number) else v
+        if isinstance(vals, str) or not isinstance(vals, list | tuple | np.ndarray) or not len(vals):
+            raise InputError(f"action grid: {name} must be a non-empty list of numbers, got {v!r}")
+        out = []
+        for i, x in enumerate(vals):
+            if isinstance(x, bool) or not isinstance(x, int | float | np.number):
+                raise InputError(f"action grid: {name}[{i}] must be a number, got {x!r}")
+            if not math.isfinite(float(x)):
+                raise InputError(f"action grid: {name}[{i}] must be finite, got {x!r}")
+            out.append(float(x))
+        return out
+
+    lo, hi = numbers(lower, "lower"), numbers(upper, "upper")
+    if len(lo) != len(hi):
+        raise InputError(
+            f"action grid: lower has {len(lo)} entries, upper {len(hi)} (one per action dimension)"
+        )
+    pts = [points] * len(lo) if isinstance(points, int | np.integer) else points
+    if isinstance(pts, str) or not isinstance(pts, list | tuple | np.ndarray) or not len(pts):
+        raise InputError(f"action grid: points must be an integer or a list of them, got {points!r}")
+    if len(pts) != len(lo):
+        raise InputError(
+            f"action grid: points has {len(pts)} entries, lower and upper {len(lo)} (one per "
+            "action dimension, or one integer for all)"
+        )
+    counts = []
+    for i, k in enumerate(pts):
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+            raise InputError(f"action grid: points[{i}] must be an integer >= 1, got {k!r}")
+        counts.append(int(k))
+    for i, (a, b, k) in enumerate(zip(lo, hi, counts, strict=True)):
+        if not (a < b or (a == b and k == 1)):
+            raise InputError(
+                f"action grid: lower[{i}] = {a:g} must be < upper[{i}] = {b:g}"
+                + (" (equal bounds need points = 1)" if a == b else "")
+            )
+    total = math.prod(counts)
+    if total > MAX_GRID_ACTIONS:
+        raise InputError(
+            f"action grid: {' × '.join(map(str, counts))} = {total} actions; at most "
+            f"{MAX_GRID_ACTIONS} (use fewer points)"
+        )
+    axes = [np.linspace(a, b, k) for a, b, k in zip(lo, hi, counts, strict=True)]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    grid = np.column_stack([g.ravel() for g in mesh])
+    return tuple(tuple(r) for r in grid.tolist())
+
+
 def _horizon(h) -> int:
     ok = isinstance(h, int | np.integer | float | np.floating) and not isinstance(h, bool)
     if ok and isinstance(h, float | np.floating):

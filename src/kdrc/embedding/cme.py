@@ -28,6 +28,7 @@ import numpy as np
 from kdrc.core.errors import InputError, ShapeError
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import as_matrix, check_is_fitted, positive
+from kdrc.embedding.actions import choose_action_kernel, kernel_name, length_scale_of
 from kdrc.embedding.base import BaseEstimator
 from kdrc.embedding.fitted_state import FittedStateMixin
 from kdrc.embedding.gram import (
@@ -45,6 +46,7 @@ from kdrc.embedding.selection import (
 )
 from kdrc.kernels.base import (
     DEFAULT_BLOCK_BYTES,
+    AutoAction,
     Kernel,
     StateActionKernel,
 )
@@ -197,10 +199,19 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
         for name in [k for k in vars(self) if k not in params]:
             delattr(self, name)
 
-    def fit(self, transitions: Transitions) -> ConditionalMeanEmbedding:
+    def fit(self, transitions: Transitions, *, actions=None) -> ConditionalMeanEmbedding:
         """Fit the embedding to ``transitions`` (one Cholesky factorisation).
 
         Parameters are checked here.  A failed fit leaves the estimator unfitted.
+
+        Parameters
+        ----------
+        transitions : Transitions
+        actions : (M, p) array, optional
+            The actions the embedding will be queried at (a problem's).  Used only by
+            the automatic action kernel: data with a few repeated action values get a
+            delta kernel only when these actions are among them
+            (:func:`kdrc.embedding.actions.choose_action_kernel`).
 
         Returns
         -------
@@ -208,17 +219,49 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
         """
         self._reset_fitted()
         try:
-            self._fit(transitions)
+            if actions is not None:
+                actions = as_matrix(actions, "actions", transitions.action_dim)
+            self._fit(transitions, actions)
         except BaseException:
             self._reset_fitted()
             raise
         return self
 
-    def _fit(self, transitions: Transitions) -> None:
+    def _set_action_attrs(self, rule: str | None) -> None:
+        """``action_kernel_``, ``action_length_scale_`` and ``action_rule_`` from ``kernel_``."""
+        ka = self.kernel_.action
+        self.action_kernel_ = ka
+        self.action_length_scale_ = length_scale_of(ka)
+        self.action_rule_ = rule if rule is not None else f"given: {kernel_name(ka)}"
+
+    def action_summary(self) -> dict:
+        """The action kernel the fit used, in a JSON form: name, length scale, rule."""
+        check_is_fitted(self)
+        ls = self.action_length_scale_
+        return {
+            "kernel": kernel_name(self.action_kernel_),
+            "length_scale": list(ls) if isinstance(ls, tuple) else ls,
+            "rule": self.action_rule_,
+        }
+
+    def _fit(self, transitions: Transitions, actions: np.ndarray | None = None) -> None:
         self._validate_params()
         if not isinstance(transitions, Transitions):
             raise InputError("fit expects a kdrc.Transitions object")
-        kernel = self.kernel or StateActionKernel(default_state_kernel(transitions.next_states))
+        kernel = self.kernel or StateActionKernel(
+            default_state_kernel(transitions.next_states), AutoAction()
+        )
+        if isinstance(kernel.state, AutoAction):
+            raise InputError(
+                "the automatic kernel ('auto') is an action kernel; give a state kernel "
+                "(e.g. Gaussian) or None for the default"
+            )
+        action_rule = None
+        action_cands: tuple = ()
+        if isinstance(kernel.action, AutoAction):
+            choice = choose_action_kernel(kernel.action, transitions.actions, actions)
+            kernel = replace(kernel, action=choice.kernel)
+            action_rule, action_cands = choice.rule, choice.candidates
         if kernel.state.dim is not None and kernel.state.dim != transitions.state_dim:
             raise ShapeError(
                 f"the state kernel has dimension {kernel.state.dim}, the data's states have "
@@ -230,7 +273,7 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
         if self.regularization != "auto":
             lam = float(self.regularization)
             lam_eff = m * lam if self.convention == "paper" else lam
-        if self.regularization == "auto" or self.bandwidth == "auto":
+        if self.regularization == "auto" or self.bandwidth == "auto" or action_cands:
             candidates = None
             if self.bandwidth == "auto":
                 candidates = bandwidth_candidates(kernel.state, transitions.states)
@@ -240,15 +283,19 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
                 kernel,
                 lambdas_paper=lambdas,
                 candidates=candidates,
+                action_candidates=action_cands,
                 subsample=self.selection_subsample,
                 seed=self.seed,
             )
             self.selection_ = sel
+            if sel.action_kernel is not None:
+                kernel = replace(kernel, action=sel.action_kernel)
             if sel.state_kernel is not None:
                 kernel = replace(kernel, state=sel.state_kernel)
             if self.regularization == "auto":
                 lam_eff = m * sel.lambda_paper
         self.kernel_ = kernel
+        self._set_action_attrs(action_rule)
         self.lambda_eff_ = float(lam_eff)
         self.regularization_ = lam_eff / m if self.convention == "paper" else lam_eff
         self.transitions_ = transitions

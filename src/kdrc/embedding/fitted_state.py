@@ -100,6 +100,9 @@ def _selection_to_dict(sel: Selection) -> dict:
         "state_kernel": None if sel.state_kernel is None else kernel_to_dict(sel.state_kernel),
         "lambda_paper": float(sel.lambda_paper),
         "subsample": int(sel.subsample),
+        "action_candidates": [kernel_to_dict(k) for k in sel.action_candidates],
+        "action_scores": [[float(x) for x in row] for row in sel.action_scores],
+        "action_kernel": None if sel.action_kernel is None else kernel_to_dict(sel.action_kernel),
     }
 
 
@@ -111,6 +114,11 @@ def _selection_from_dict(d: Mapping) -> Selection:
         state_kernel=None if d["state_kernel"] is None else kernel_from_dict(d["state_kernel"]),
         lambda_paper=float(d["lambda_paper"]),
         subsample=int(d["subsample"]),
+        action_candidates=tuple(kernel_from_dict(k) for k in d.get("action_candidates", ())),
+        action_scores=tuple(tuple(float(x) for x in row) for row in d.get("action_scores", ())),
+        action_kernel=None
+        if d.get("action_kernel") is None
+        else kernel_from_dict(d["action_kernel"]),
     )
 
 
@@ -175,6 +183,7 @@ class FittedStateMixin:
             "jitter_": float(self.jitter_),
             "rank_": None if self.rank_ is None else int(self.rank_),
             "selection_": None if sel is None else _selection_to_dict(sel),
+            "action_rule_": self.action_rule_,
         }
         if self.order_ is not None:
             state["order_"] = np.asarray(self.order_)
@@ -280,6 +289,7 @@ class FittedStateMixin:
         cme.rank_ = None if state["rank_"] is None else int(state["rank_"])
         sel = state["selection_"]
         cme.selection_ = None if sel is None else _selection_from_dict(sel)
+        cme._set_action_attrs(state.get("action_rule_"))
         cme.transitions_ = transitions
         cme.order_ = None
         ones = state.get("ones_alpha")

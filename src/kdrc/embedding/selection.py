@@ -29,6 +29,9 @@ class Selection:
     state_kernel: Kernel | None
     lambda_paper: float
     subsample: int
+    action_candidates: tuple = ()
+    action_scores: tuple[tuple[float, ...], ...] = ()
+    action_kernel: Kernel | None = None
 
 
 def _test_functions(Xn: np.ndarray, n_functions: int, rng: np.random.Generator) -> np.ndarray:
@@ -77,6 +80,7 @@ def select_regularization(
     *,
     lambdas_paper=DEFAULT_LAMBDAS_PAPER,
     candidates: Sequence[Kernel] | None = None,
+    action_candidates: Sequence[Kernel] | None = None,
     subsample: int = 1000,
     n_functions: int = 32,
     seed: int = 0,
@@ -95,6 +99,11 @@ def select_regularization(
     candidates : sequence of Kernel, optional
         Candidate state kernels (e.g. from :func:`bandwidth_candidates`);
         None keeps the kernel's own.
+    action_candidates : sequence of Kernel, optional
+        Candidate action kernels (e.g. a smooth kernel at several length scales,
+        :func:`kdrc.embedding.actions.action_candidates`).  Chosen first, with the
+        state kernel as given (over every λ); the state candidates are then scored
+        with the chosen action kernel.  None or empty keeps the kernel's own.
     """
     rng = np.random.default_rng(seed)
     m = transitions.m
@@ -103,14 +112,26 @@ def select_regularization(
     X, A, Xn = transitions.states[idx], transitions.actions[idx], transitions.next_states[idx]
     G = _test_functions(Xn, n_functions, rng)
     lams = np.asarray(lambdas_paper, dtype=float)
+
+    def scores_of(kernels: list[StateActionKernel]) -> np.ndarray:
+        out = []
+        for k in kernels:
+            groups = action_groups(k, A) or [np.arange(n)]
+            per_row = [loo_scores(_pair_gram(k, X[ix], A[ix]), G[ix], n * lams) for ix in groups]
+            out.append(np.concatenate(per_row).mean(axis=0) / G.shape[1])
+        return np.asarray(out)
+
+    action_kernel = None
+    SA: np.ndarray | None = None
+    if action_candidates:
+        # the action kernel's length scale first (the state kernel as given), then the
+        # state kernel's bandwidth with that action kernel
+        SA = scores_of([replace(kernel, action=a) for a in action_candidates])
+        ai = int(np.unravel_index(int(np.argmin(SA)), SA.shape)[0])
+        action_kernel = action_candidates[ai]
+        kernel = replace(kernel, action=action_kernel)
     cand: list[Kernel | None] = [None] if candidates is None else list(candidates)
-    groups = action_groups(kernel, A) or [np.arange(n)]
-    scores = []
-    for g in cand:
-        k = kernel if g is None else replace(kernel, state=g)
-        per_row = [loo_scores(_pair_gram(k, X[ix], A[ix]), G[ix], n * lams) for ix in groups]
-        scores.append(np.concatenate(per_row).mean(axis=0) / G.shape[1])
-    S = np.asarray(scores)
+    S = scores_of([kernel if g is None else replace(kernel, state=g) for g in cand])
     gi, li = np.unravel_index(int(np.argmin(S)), S.shape)
     return Selection(
         candidates=tuple(c for c in cand if c is not None),
@@ -119,6 +140,9 @@ def select_regularization(
         state_kernel=cand[gi],
         lambda_paper=float(lams[li]),
         subsample=n,
+        action_candidates=tuple(action_candidates or ()),
+        action_scores=() if SA is None else tuple(map(tuple, SA.tolist())),
+        action_kernel=action_kernel,
     )
 
 

@@ -230,6 +230,55 @@ class Delta:
         return np.ones(np.asarray(X).shape[0])
 
 
+#: The smooth action kernels :class:`AutoAction` may choose.
+SMOOTH_ACTION_KERNELS = ("gaussian", "matern52", "matern32", "laplacian")
+
+
+@dataclass(frozen=True)
+class AutoAction:
+    """The automatic action kernel: a placeholder that the embedding's ``fit`` resolves.
+
+    :class:`~kdrc.embedding.cme.ConditionalMeanEmbedding` replaces it by a real kernel
+    (see :func:`kdrc.embedding.actions.choose_action_kernel`): a :class:`Delta` when the
+    data's actions take at most ``max_levels`` distinct values, each repeated (on
+    average at least twice) and containing the actions the embedding will be queried at
+    (when they are given to ``fit``); otherwise the ``smooth`` kernel, with its length
+    scale (one per action dimension, a factor times the std of the data's actions)
+    chosen by the same leave-one-out as the state kernel's bandwidth.  It has no Gram
+    matrix of its own.
+
+    Parameters
+    ----------
+    smooth : {"gaussian", "matern52", "matern32", "laplacian"}
+        The kernel used for actions that are not a few repeated values.
+    max_levels : int
+        Most distinct action values still treated as a finite action set (>= 1).
+    """
+
+    smooth: Literal["gaussian", "matern52", "matern32", "laplacian"] = "gaussian"
+    max_levels: int = 20
+
+    def __post_init__(self) -> None:
+        if self.smooth not in SMOOTH_ACTION_KERNELS:
+            raise InputError(
+                f"AutoAction.smooth must be one of {list(SMOOTH_ACTION_KERNELS)}, got "
+                f"{self.smooth!r}"
+            )
+        v = self.max_levels
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+            raise InputError(f"AutoAction.max_levels must be an integer >= 1, got {v!r}")
+
+    @property
+    def dim(self) -> int | None:
+        return None
+
+    def matrix(self, X, Y) -> np.ndarray:
+        raise InputError(
+            "the automatic action kernel has no Gram matrix: ConditionalMeanEmbedding.fit "
+            "chooses a real kernel for it (read it from kernel_.action), or give one"
+        )
+
+
 KERNELS: dict[str, type] = {
     "gaussian": Gaussian,
     "laplacian": Laplacian,
@@ -237,6 +286,7 @@ KERNELS: dict[str, type] = {
     "matern52": Matern52,
     "cubic-spline": CubicSpline,
     "delta": Delta,
+    "auto": AutoAction,
 }
 
 

@@ -9,6 +9,7 @@ finite action set; :data:`SYSTEMS` maps their names to factories and defaults.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -135,6 +136,40 @@ class TCL(_AdditiveNoise):
         return a * states + (1.0 - a) * (self.theta - self.eta * self.R * self.P * actions)
 
 
+@dataclass(frozen=True, eq=False)
+class PowerTCL(TCL):
+    """The TCL with a continuous heater power: ``a = u`` in [0, 1] (the fraction of P).
+
+    The dynamics are the paper's TCL (:class:`TCL`; its drift is linear in the action),
+    but the action is a continuous power level: every action is checked to lie in
+    ``action_box`` = [0, 1] (an :class:`~kdrc.core.errors.InputError` names the first
+    that does not), and :func:`sample_transitions` draws actions uniform on that box by
+    default.  ``actions`` (default the five levels 0, 0.25, ..., 1) is the finite set a
+    problem discretises it into.
+    """
+
+    actions: tuple[tuple[float, ...], ...] = ((0.0,), (0.25,), (0.5,), (0.75,), (1.0,))
+    action_box: tuple[tuple[float, ...], tuple[float, ...]] = ((0.0,), (1.0,))
+    name: str = "tcl-power"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "actions", _action_tuple(self.actions, 1))
+        bad = [a for a in self.actions if not 0.0 <= a[0] <= 1.0]
+        if bad:
+            raise InputError(f"tcl-power: actions must lie in [0, 1] (a power fraction), got {bad}")
+
+    def _check(self, states, actions) -> tuple[np.ndarray, np.ndarray]:
+        X, A = super()._check(states, actions)
+        out = ~((A >= 0.0) & (A <= 1.0))
+        if np.any(out):
+            i = int(np.flatnonzero(out.any(axis=1))[0])
+            raise InputError(
+                f"tcl-power: action row {i} is {A[i].tolist()}; the power fraction must lie in "
+                "[0, 1]"
+            )
+        return X, A
+
+
 def sample_transitions(
     system: _AdditiveNoise,
     n: int,
@@ -143,6 +178,7 @@ def sample_transitions(
     upper: Sequence[float] | None = None,
     states: np.ndarray | None = None,
     actions: Sequence[Sequence[float]] | None = None,
+    action_box: tuple[Sequence[float], Sequence[float]] | None = None,
     seed: int | np.random.Generator | None = 0,
     state_names: Sequence[str] = (),
     action_names: Sequence[str] = (),
@@ -151,17 +187,43 @@ def sample_transitions(
 
     States are uniform in the box ``[lower, upper]`` (or the rows of
     ``states``, cycled/used as given), actions uniform over the finite set
-    ``actions`` (default: the system's), next states from the true dynamics.
+    ``actions`` (default: the system's) or, with ``action_box``, uniform in that
+    box (continuous actions; default for a system with an ``action_box`` such as
+    :class:`PowerTCL` when ``actions`` is not given), next states from the true
+    dynamics.
 
     Parameters
     ----------
+    action_box : (lower, upper), optional
+        Draw each action uniform in the box ``[lower, upper]`` (one bound per action
+        dimension) instead of from a finite set.
     seed : int or Generator
         Every draw is seeded; the same seed gives the same transitions.
     """
     rng = np.random.default_rng(seed)
     if n < 1:
         raise InputError(f"number of samples must be >= 1, got {n}")
-    acts = np.asarray(actions if actions is not None else system.actions, dtype=float)
+    if actions is not None and action_box is not None:
+        raise InputError("give actions (a finite set) or action_box (a box), not both")
+    if action_box is None and actions is None:
+        action_box = getattr(system, "action_box", None)
+    box = None
+    if action_box is not None:
+        try:
+            alo, ahi = (np.asarray(b, dtype=float).reshape(-1) for b in action_box)
+        except (TypeError, ValueError):
+            raise InputError(f"action_box must be (lower, upper), got {action_box!r}") from None
+        if alo.shape != (system.action_dim,) or ahi.shape != (system.action_dim,):
+            raise ShapeError(f"action_box must have dimension {system.action_dim}")
+        if not (np.all(np.isfinite(alo)) and np.all(np.isfinite(ahi)) and np.all(alo < ahi)):
+            raise InputError(
+                f"action_box needs finite lower < upper, got {alo.tolist()}, {ahi.tolist()}"
+            )
+        box = (alo, ahi)
+    acts = np.asarray(
+        actions if actions is not None else (system.actions if box is None else [box[0]]),
+        dtype=float,
+    )
     if acts.size == 0:
         raise InputError("empty action set")
     acts = acts.reshape(len(acts), -1)
@@ -183,7 +245,10 @@ def sample_transitions(
         if np.any(lo > hi):
             raise InputError(f"state box has lower > upper: {lo.tolist()} > {hi.tolist()}")
         X = lo + (hi - lo) * rng.random((n, system.state_dim))
-    A = acts[rng.integers(0, len(acts), size=n)]
+    if box is None:
+        A = acts[rng.integers(0, len(acts), size=n)]
+    else:
+        A = box[0] + (box[1] - box[0]) * rng.random((n, system.action_dim))
     Xn = system.step(X, A, rng)
     return Transitions(X, A, Xn, tuple(state_names), tuple(action_names))
 
@@ -468,7 +533,10 @@ class TransitionSampler:
 
 
 def _make_tcl(
-    noise_sd: float | None = None, noise_uniform: float | None = None, **params: Any
+    noise_sd: float | None = None,
+    noise_uniform: float | None = None,
+    cls: type = TCL,
+    **params: Any,
 ) -> TCL:
     """TCL with the authors' noise, or normal(0, noise_sd), or uniform(-W, W)."""
     if noise_sd is not None and noise_uniform is not None:
@@ -482,7 +550,7 @@ def _make_tcl(
             raise InputError(f"noise_uniform must be > 0, got {noise_uniform}")
         w = float(noise_uniform)
         params["noise"] = stats.uniform(-w, 2 * w)
-    return TCL(**params)
+    return cls(**params)
 
 
 @dataclass(frozen=True, eq=False)
@@ -547,6 +615,27 @@ SYSTEMS: dict[str, SystemSpec] = {
         },
         state_names=("temp",),
         action_names=("on",),
+        lower=(19.0,),
+        upper=(22.0,),
+        safe_set=Box((19.0,), (22.0,)),
+    ),
+    "tcl-power": SystemSpec(
+        name="tcl-power",
+        factory=functools.partial(_make_tcl, cls=PowerTCL),
+        description="the TCL with a continuous heater power (1-D, a in [0, 1])",
+        parameters={
+            "noise_sd": "normal(0, sd) noise instead of the authors' truncated normal",
+            "noise_uniform": "uniform(-W, W) noise instead of the authors'",
+            "R": "thermal resistance, °C/kW (2)",
+            "C": "thermal capacitance, kWh/°C (2)",
+            "theta": "ambient temperature, °C (32)",
+            "h": "sampling period, hours (5/60)",
+            "P": "power at a = 1, kW (14)",
+            "eta": "efficiency (0.7)",
+            "actions": "the power levels a problem uses ((0, 0.25, 0.5, 0.75, 1))",
+        },
+        state_names=("temp",),
+        action_names=("power",),
         lower=(19.0,),
         upper=(22.0,),
         safe_set=Box((19.0,), (22.0,)),

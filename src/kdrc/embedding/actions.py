@@ -1,0 +1,349 @@
+"""The action kernel: the automatic choice, its length-scale candidates, and the support check.
+
+The automatic action kernel (:class:`~kdrc.kernels.base.AutoAction`, the default) is
+resolved by :func:`choose_action_kernel` when an embedding is fitted:
+
+* the data's actions take at most ``max_levels`` distinct values, the data repeat
+  them (``m >= 2 ×`` the number of values) and they contain the actions the
+  embedding will be queried at (when those are known): a :class:`Delta`, the exact
+  finite-action estimator (each action's transitions on their own);
+* otherwise a smooth stationary kernel (Gaussian by default), whose length scales
+  are :data:`DEFAULT_ACTION_LENGTH_FACTORS` × the per-dimension std of the data's
+  actions, one of which the embedding's leave-one-out selection picks
+  (:func:`kdrc.embedding.selection.select_regularization`).
+
+**The support check** (:func:`action_support`, run by :func:`kdrc.solve` before any
+backup) refuses a problem action about which the data say nothing.  Its *effective
+count* is a kernel count of the data's actions near it, ``n_eff(a) = Σ_i k(a, a_i)``:
+
+* delta action kernel: the number of transitions that took exactly ``a``;
+* smooth (stationary, ``k(a, a) = 1``) action kernel: the same kernel with its length
+  scale capped at ``SUPPORT_SCALE`` (0.1) × the std of the data's actions, per
+  dimension (:func:`support_kernel`) — about the number of transitions whose action
+  lies within that distance of ``a``.  The cap keeps the count local: the
+  leave-one-out may choose a wide kernel for smoothness (1.28 std on the TCL, whose
+  response is linear in the action), whose tails would lend mass to actions far
+  outside the data or between two distant levels.
+
+It must reach the threshold ``max(MIN_EFFECTIVE_COUNT, MIN_SUPPORT_FRACTION ×
+typical)`` for a smooth kernel and ``MIN_EFFECTIVE_COUNT`` for a delta, where
+``typical`` is the median ``n_eff`` over the data's own actions (a seeded subsample
+of at most 500 of them); the defaults are 5 and 0.1.  In one dimension, with data
+spread evenly, an action at the edge of the data has half the typical count and
+passes, one more than about 0.13 std beyond the edge (1.3 capped length scales), or
+in a gap wider than about 0.3 std, is refused; data at the levels {0, 2} say nothing
+about the action 1.  Delta counts are exact (no extrapolation), so only the absolute
+floor applies.  Kernels that are not stationary (the paper's cubic spline), and sums
+``k_X + k_A`` (the state kernel weighs every transition), are not checked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from kdrc.core.errors import InputError
+from kdrc.kernels.base import (
+    AutoAction,
+    Delta,
+    Gaussian,
+    Kernel,
+    Laplacian,
+    Matern32,
+    Matern52,
+    StateActionKernel,
+)
+
+__all__ = [
+    "DEFAULT_ACTION_LENGTH_FACTORS",
+    "MIN_EFFECTIVE_COUNT",
+    "MIN_SUPPORT_FRACTION",
+    "SUPPORT_SCALE",
+    "ActionChoice",
+    "ActionSupport",
+    "action_candidates",
+    "action_support",
+    "check_action_support",
+    "choose_action_kernel",
+    "is_delta_choice",
+    "support_kernel",
+]
+
+#: Length scales tried for a smooth action kernel, × the per-dimension std of the actions.
+DEFAULT_ACTION_LENGTH_FACTORS = (0.04, 0.08, 0.16, 0.32, 0.64, 1.28)
+#: Smallest effective count of a problem action (any action kernel).
+MIN_EFFECTIVE_COUNT = 5.0
+#: Smallest effective count of a problem action, as a fraction of the median effective
+#: count at the data's own actions (smooth action kernels).
+MIN_SUPPORT_FRACTION = 0.1
+#: The support check's length scales are at most this × the std of the data's actions.
+SUPPORT_SCALE = 0.1
+#: Data actions the typical effective count is the median over (a seeded subsample).
+_TYPICAL_SUBSAMPLE = 500
+
+_SMOOTH = {"gaussian": Gaussian, "matern52": Matern52, "matern32": Matern32, "laplacian": Laplacian}
+
+
+@dataclass(frozen=True)
+class ActionChoice:
+    """What the automatic action kernel resolved to (before any length-scale selection).
+
+    Attributes
+    ----------
+    kernel : Kernel
+        A :class:`Delta`, or the smooth kernel at the first candidate length scale.
+    candidates : tuple of Kernel
+        The smooth kernel at each candidate length scale (empty for a delta).
+    rule : str
+        Why, in words (recorded in the fitted embedding and the result's metadata).
+    """
+
+    kernel: Kernel
+    candidates: tuple
+    rule: str
+
+
+def _levels(actions: np.ndarray) -> np.ndarray:
+    return np.unique(np.asarray(actions, dtype=float), axis=0)
+
+
+def is_delta_choice(
+    auto: AutoAction, data_actions: np.ndarray, query_actions: np.ndarray | None = None
+) -> tuple[bool, str]:
+    """Whether ``auto`` resolves to a delta kernel on these data, and why (in words)."""
+    A = np.asarray(data_actions, dtype=float)
+    levels = _levels(A)
+    L, m = levels.shape[0], A.shape[0]
+    if L > auto.max_levels:
+        return False, f"the data's actions take {L} distinct values (more than {auto.max_levels})"
+    if m < 2 * L:
+        return False, f"the data's {L} distinct actions are not repeated ({m} transitions)"
+    if query_actions is not None:
+        Q = np.asarray(query_actions, dtype=float).reshape(-1, A.shape[1])
+        occurs = (Q[:, None, :] == levels[None, :, :]).all(axis=2).any(axis=1)
+        if not occurs.all():
+            return False, (
+                f"the data's actions take {L} distinct values, and the problem's action "
+                f"{Q[~occurs][0].tolist()} is not one of them"
+            )
+    return True, f"the data's actions take {L} distinct values, repeated"
+
+
+def action_candidates(smooth: str, actions: np.ndarray) -> tuple[Kernel, ...]:
+    """The smooth kernel at length scales ``DEFAULT_ACTION_LENGTH_FACTORS`` × std of actions.
+
+    A constant action dimension gets std 1.
+    """
+    A = np.asarray(actions, dtype=float)
+    sd = np.std(A, axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    out = []
+    for f in DEFAULT_ACTION_LENGTH_FACTORS:
+        ls = f * sd
+        value = float(ls[0]) if ls.size == 1 else tuple(ls.tolist())
+        if smooth == "gaussian":
+            out.append(Gaussian.from_length_scale(value))
+        else:
+            out.append(_SMOOTH[smooth](length_scale=value))
+    return tuple(out)
+
+
+def choose_action_kernel(
+    auto: AutoAction, data_actions: np.ndarray, query_actions: np.ndarray | None = None
+) -> ActionChoice:
+    """Resolve the automatic action kernel on these data (see the module's docstring).
+
+    Parameters
+    ----------
+    auto : AutoAction
+    data_actions : (m, p) array
+    query_actions : (M, p) array, optional
+        The actions the embedding will be queried at (a problem's); a delta is chosen
+        only when they are among the data's values.
+    """
+    delta, why = is_delta_choice(auto, data_actions, query_actions)
+    if delta:
+        return ActionChoice(Delta(), (), f"delta: {why}")
+    cands = action_candidates(auto.smooth, data_actions)
+    return ActionChoice(cands[0], cands, f"{auto.smooth}: {why}")
+
+
+def length_scale_of(kernel: Kernel) -> float | tuple[float, ...] | None:
+    """The length scale(s) of a stationary kernel (of a Gaussian: ``1 / sqrt(2 γ)``), or None."""
+    if isinstance(kernel, Gaussian):
+        g = np.sqrt(1.0 / (2.0 * np.asarray(kernel.gamma, dtype=float)))
+        return float(g) if g.ndim == 0 else tuple(g.tolist())
+    ls = getattr(kernel, "length_scale", None)
+    return ls if isinstance(ls, float | tuple) else None
+
+
+def kernel_name(kernel: Kernel) -> str:
+    """The registry name of a kernel (``"gaussian"``, ``"delta"``, ...)."""
+    from kdrc.kernels.base import KERNELS
+
+    for name, cls in KERNELS.items():
+        if type(kernel) is cls:
+            return name
+    return type(kernel).__name__
+
+
+@dataclass(frozen=True)
+class ActionSupport:
+    """The support check's numbers for a problem's actions.
+
+    Attributes
+    ----------
+    checked : bool
+        False for kernels the check does not apply to (then the other fields are empty).
+    kernel : str
+        The action kernel's name.
+    effective_count : tuple of float
+        ``n_eff`` of each problem action, in the problem's order.
+    threshold : float
+        The smallest accepted ``n_eff``.
+    typical : float or None
+        The median ``n_eff`` over the data's actions (smooth kernels).
+    length_scale : float, tuple of float or None
+        The length scale the counts were made with (smooth kernels: the kernel's,
+        capped at ``SUPPORT_SCALE`` × std of the data's actions).
+    """
+
+    checked: bool
+    kernel: str
+    effective_count: tuple[float, ...] = ()
+    threshold: float = 0.0
+    typical: float | None = None
+    length_scale: float | tuple[float, ...] | None = None
+
+    def to_dict(self) -> dict:
+        """A JSON form (for a result's metadata)."""
+        return {
+            "checked": self.checked,
+            "kernel": self.kernel,
+            "effective_count": [round(float(c), 6) for c in self.effective_count],
+            "threshold": float(self.threshold),
+            "typical": None if self.typical is None else float(self.typical),
+            "length_scale": list(self.length_scale)
+            if isinstance(self.length_scale, tuple)
+            else self.length_scale,
+        }
+
+
+def _stationary(kernel: Kernel) -> bool:
+    return isinstance(kernel, Gaussian | Laplacian | Matern32 | Matern52)
+
+
+def action_support(
+    kernel: StateActionKernel,
+    data_actions: np.ndarray,
+    actions: np.ndarray,
+    *,
+    min_count: float = MIN_EFFECTIVE_COUNT,
+    min_fraction: float = MIN_SUPPORT_FRACTION,
+    seed: int = 0,
+) -> ActionSupport:
+    """Effective counts of ``actions`` under the action kernel of ``kernel`` and the threshold.
+
+    See the module's docstring for the definitions.
+    """
+    ka = kernel.action
+    name = kernel_name(ka)
+    if kernel.combine != "product" or not (isinstance(ka, Delta) or _stationary(ka)):
+        return ActionSupport(False, name)
+    A = np.asarray(data_actions, dtype=float)
+    Q = np.asarray(actions, dtype=float).reshape(-1, A.shape[1])
+    if isinstance(ka, Delta):
+        counts = ka.matrix(Q, A).sum(axis=1)
+        return ActionSupport(True, name, tuple(counts.tolist()), float(min_count))
+    kl = support_kernel(ka, A)
+    counts = kl.matrix(Q, A).sum(axis=1)
+    m = A.shape[0]
+    n = min(m, _TYPICAL_SUBSAMPLE)
+    idx = np.random.default_rng(seed).choice(m, size=n, replace=False) if n < m else np.arange(m)
+    typical = float(np.median(kl.matrix(A[idx], A).sum(axis=1)))
+    threshold = max(float(min_count), float(min_fraction) * typical)
+    return ActionSupport(
+        True, name, tuple(counts.tolist()), threshold, typical, length_scale_of(kl)
+    )
+
+
+def support_kernel(kernel: Kernel, data_actions: np.ndarray) -> Kernel:
+    """The stationary ``kernel`` with its length scales capped at ``SUPPORT_SCALE`` × std.
+
+    The support check counts with it, so that the count stays local to the action
+    (see the module's docstring).
+    """
+    sd = np.std(np.asarray(data_actions, dtype=float), axis=0)
+    cap = SUPPORT_SCALE * np.where(sd > 0, sd, 1.0)
+    ls = np.broadcast_to(np.asarray(length_scale_of(kernel), dtype=float), cap.shape)
+    new = np.minimum(ls, cap)
+    value = float(new[0]) if new.size == 1 else tuple(new.tolist())
+    if isinstance(kernel, Gaussian):
+        return Gaussian.from_length_scale(value)
+    return replace(kernel, length_scale=value)
+
+
+def check_action_support(
+    kernel: StateActionKernel, data_actions: np.ndarray, actions: np.ndarray, *, seed: int = 0
+) -> ActionSupport:
+    """:func:`action_support`, raising :class:`InputError` for an action below the threshold.
+
+    The message names the first such action, its effective count, the threshold and
+    the fix (and how many other actions fall short).
+    """
+    sup = action_support(kernel, data_actions, actions, seed=seed)
+    if not sup.checked:
+        return sup
+    Q = np.asarray(actions, dtype=float).reshape(len(sup.effective_count), -1)
+    low = [j for j, c in enumerate(sup.effective_count) if c < sup.threshold]
+    if not low:
+        return sup
+    j = low[0]
+    A = np.asarray(data_actions, dtype=float)
+    lo, hi = _fmt(tuple(A.min(axis=0).tolist())), _fmt(tuple(A.max(axis=0).tolist()))
+    more = f" (and {len(low) - 1} more problem action(s))" if len(low) > 1 else ""
+    if sup.typical is None:
+        levels = _levels(A)
+        shown = levels[:10].tolist()
+        held = str(shown) if len(levels) <= 10 else f"{str(shown)[:-1]}, ...] ({len(levels)})"
+        how = (
+            f"the delta action kernel counts the transitions that took exactly this action; "
+            f"the data's actions are {held}"
+        )
+        fix = (
+            "record transitions that take it, remove it from the problem's actions, or, where "
+            "the data's actions lie close to it, a smooth action kernel to interpolate "
+            '(kernel.action = { type = "gaussian", length_scale = ... }, or the automatic '
+            "kernel fitted with the problem's actions: fit(transitions, actions=...))"
+        )
+    else:
+        how = (
+            f"Σ_i k(a, a_i) under the {sup.kernel} action kernel at length scale "
+            f"{_fmt(sup.length_scale)}; the threshold "
+            f"is max({MIN_EFFECTIVE_COUNT:g}, {MIN_SUPPORT_FRACTION:g} × {sup.typical:.4g}, the "
+            f"median count at the data's actions); the data's actions span {lo} to {hi}"
+        )
+        fix = (
+            "choose problem actions among the data's actions (e.g. problem.actions = "
+            "{ lower = [...], upper = [...], points = [...] } within their range), or record "
+            "transitions near it"
+        )
+    raise InputError(
+        f"problem action {Q[j].tolist()} is outside the data's support: effective count "
+        f"{sup.effective_count[j]:.3g} < threshold {sup.threshold:.3g} ({how}){more}; "
+        f"no value is computed from no data: {fix}"
+    )
+
+
+def _fmt(ls) -> str:
+    if ls is None:
+        return "?"
+    if isinstance(ls, tuple):
+        return "(" + ", ".join(f"{v:.4g}" for v in ls) + ")"
+    return f"{ls:.4g}"
+
+
+def resolve_auto(kernel: StateActionKernel, choice: ActionChoice) -> StateActionKernel:
+    """``kernel`` with its automatic action kernel replaced by the choice's kernel."""
+    return replace(kernel, action=choice.kernel)
