@@ -173,7 +173,6 @@ def test_cli_refuses_an_action_the_data_never_took(tmp_path):
     _assert_one_line_error(
         _cli_solve(tmp_path, data),
         "problem action [1.0] is outside the data's support: effective count ",
-        "under the gaussian action kernel",
         "no value is computed from no data",
     )
     # the explicit delta kernel: no transition took 1
@@ -185,7 +184,7 @@ def test_cli_refuses_an_action_the_data_never_took(tmp_path):
     res = CliRunner().invoke(app, ["solve", str(problem), "--out", str(tmp_path / "o2"), "-q"])
     _assert_one_line_error(
         res,
-        "problem action [1.0] is outside the data's support: effective count 0 < threshold 5",
+        "problem action [1.0] is outside the data's support: effective count 0 < 5",
         "the data's actions are [[0.0], [2.0]]",
     )
     # the same data with the actions they hold solve
@@ -259,7 +258,7 @@ def test_solve_refuses_a_problem_action_the_data_never_took():
         solve(PROBLEM_01, cme)
     msg = str(info.value)
     assert msg.startswith(
-        "problem action [1.0] is outside the data's support: effective count 0 < threshold 5 "
+        "problem action [1.0] is outside the data's support: effective count 0 < 5 "
         "(the delta action kernel counts the transitions that took exactly this action; "
         "the data's actions are [[0.0], [2.0]]); no value is computed from no data: "
     ), msg

@@ -44,12 +44,21 @@ _EXPORTS: dict[str, str] = {
         "kdrc.core.errors",
     ),
     **dict.fromkeys(
-        ("Box", "CostProblem", "Predicate", "QuadraticCost", "ReachAvoidProblem", "SafetyProblem"),
+        (
+            "Box",
+            "CostProblem",
+            "Predicate",
+            "QuadraticCost",
+            "ReachAvoidProblem",
+            "SafetyProblem",
+            "action_grid",
+        ),
         "kdrc.core.problems",
     ),
     "Transitions": "kdrc.core.transitions",
     **dict.fromkeys(
         (
+            "AutoAction",
             "CubicSpline",
             "Delta",
             "Gaussian",
@@ -90,6 +99,7 @@ _EXPORTS: dict[str, str] = {
             "AdditiveNoiseSystem",
             "DiagonalGaussian",
             "DoubleIntegrator",
+            "PowerTCL",
             "SystemSpec",
             "TransitionSampler",
             "authors_tcl_noise",
@@ -104,6 +114,7 @@ __all__ = [
     "SYSTEMS",
     "TCL",
     "AdditiveNoiseSystem",
+    "AutoAction",
     "Box",
     "ConditionalMeanEmbedding",
     "Config",
@@ -130,6 +141,7 @@ __all__ = [
     "NotFittedError",
     "NumericalError",
     "Nystrom",
+    "PowerTCL",
     "Predicate",
     "QuadraticCost",
     "RKHSNorm",
@@ -144,6 +156,7 @@ __all__ = [
     "TransitionSampler",
     "Transitions",
     "__version__",
+    "action_grid",
     "authors_tcl_noise",
     "check_is_fitted",
     "clone",
@@ -211,6 +224,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         QuadraticCost,
         ReachAvoidProblem,
         SafetyProblem,
+        action_grid,
     )
     from kdrc.core.transitions import Transitions
     from kdrc.core.validation import check_is_fitted
@@ -220,6 +234,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from kdrc.embedding.rkhs import RKHSNorm
     from kdrc.io.tables import read_transitions, write_transitions_csv
     from kdrc.kernels.base import (
+        AutoAction,
         CubicSpline,
         Delta,
         Gaussian,
@@ -244,6 +259,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         AdditiveNoiseSystem,
         DiagonalGaussian,
         DoubleIntegrator,
+        PowerTCL,
         SystemSpec,
         TransitionSampler,
         authors_tcl_noise,

@@ -34,8 +34,8 @@ from kdrc.core.errors import (
 )
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import check_is_fitted
-from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.embedding.actions import is_delta_choice
+from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import AutoAction, Delta
 
 __all__ = ["solve_config"]

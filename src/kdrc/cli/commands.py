@@ -55,9 +55,10 @@ def simulate(
     """Draw transitions of a built-in system into a CSV file.
 
     States are uniform in the box from --lower to --upper (default: the system's), actions
-    uniform over the system's finite action set (tcl-power: uniform on [0, 1]); the columns are the system's state
-    names, action names and the state names with "_next" (e.g. temp, on, temp_next
-    for tcl; pos, vel, acc, pos_next, vel_next for double-integrator).
+    uniform over the system's finite action set (tcl-power: uniform on [0, 1]); the
+    columns are the system's state names, action names and the state names with
+    "_next" (e.g. temp, on, temp_next for tcl; temp, power, temp_next for tcl-power;
+    pos, vel, acc, pos_next, vel_next for double-integrator).
     """
     from kdrc.core.errors import KdrcError
     from kdrc.io.tables import write_transitions_csv

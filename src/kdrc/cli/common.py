@@ -284,8 +284,8 @@ def _make_system(
     if noise_uniform is not None:
         if "noise_uniform" not in spec.parameters:
             raise InputError(
-                f"--noise-uniform: system {spec.name} has Gaussian noise (only tcl takes a "
-                "uniform noise law); use --noise-sd"
+                f"--noise-uniform: system {spec.name} has Gaussian noise (only tcl and "
+                "tcl-power take a uniform noise law); use --noise-sd"
             )
         if noise_sd:
             raise InputError("give --noise-sd or --noise-uniform, not both")
@@ -302,7 +302,7 @@ def _make_system(
         sys_ = spec(**params)
     except KdrcError as exc:
         raise InputError(f"system {spec.name}: {exc}") from None
-    if spec.name == "tcl":
+    if spec.name in ("tcl", "tcl-power"):
         if sd is not None:
             noise = f"normal(0, {sd[0]:g})"
         elif noise_uniform is not None:

@@ -32,8 +32,13 @@ Sections and keys (paths are relative to the TOML file)::
 
     [kernel]                           # optional; default: the library's kernel
     state = { type = "gaussian", gamma = 100.0 }   # also length_scale = ...
-    action = { type = "delta" }        # gaussian, laplacian, matern32, matern52,
-    combine = "product"                # cubic-spline, delta; combine: product | sum
+    action = { type = "auto" }         # auto (the default), gaussian, laplacian, matern32,
+                                       # matern52, cubic-spline, delta; auto: delta for a
+                                       # few repeated action values holding the problem's
+                                       # actions, else a Gaussian with its length scale
+                                       # chosen by leave-one-out (also smooth = "matern52"
+                                       # ..., max_levels = 20)
+    combine = "product"                # product | sum
 
     [embedding]
     regularization = "auto"            # or a number λ > 0
@@ -58,7 +63,12 @@ Sections and keys (paths are relative to the TOML file)::
     [problem]                          # required
     type = "safety"                    # "safety", "reach-avoid" or "cost"
     horizon = 18                       # transitions: x_0..x_18
-    actions = [[0.0], [1.0]]           # the finite action set (each of length p)
+    actions = [[0.0], [1.0]]           # the finite action set (each of length p), or a
+                                       # box discretised as a grid: { lower = [0.0],
+                                       # upper = [1.0], points = [5] } (lower < upper,
+                                       # points >= 1 per dimension; kdrc.action_grid).
+                                       # Each must lie in the data's support (the solve
+                                       # refuses one the data say nothing about)
     safe_set = { lower = [19.0], upper = [22.0] }   # safety and reach-avoid
     target = { lower = [20.0], upper = [21.0] }     # reach-avoid only
     # cost only: stage cost (x - x_ref)ᵀ Q (x - x_ref) + aᵀ R a and terminal cost

@@ -45,7 +45,14 @@ from kdrc.config.specs import (
     unknown_key,
 )
 from kdrc.core.errors import ConfigError, InputError, KdrcError
-from kdrc.core.problems import Box, action_grid, CostProblem, QuadraticCost, ReachAvoidProblem, SafetyProblem
+from kdrc.core.problems import (
+    Box,
+    CostProblem,
+    QuadraticCost,
+    ReachAvoidProblem,
+    SafetyProblem,
+    action_grid,
+)
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import MAX_MAGNITUDE
 from kdrc.embedding.cme import ConditionalMeanEmbedding
@@ -299,8 +306,9 @@ class KernelTable(SpecTable):
 
 @section
 class KernelConfig(Section):
-    """``[kernel]``: state and action kernels (None: the library's default), how they
-    combine, and the output kernel on next states (None: the state kernel as given)."""
+    """``[kernel]``: state and action kernels (None: the library's default; for the
+    action the automatic kernel, ``{ type = "auto" }``), how they combine, and the output
+    kernel on next states (None: the state kernel as given)."""
 
     state: KernelTable | None = None
     action: KernelTable | None = None

@@ -137,7 +137,11 @@ def action_grid(lower, upper, points) -> tuple[tuple[float, ...], ...]:
 
     def numbers(v, name: str) -> list[float]:
         vals = [v] if isinstance(v, int | float | np.number) else v
-        if isinstance(vals, str) or not isinstance(vals, list | tuple | np.ndarray) or not len(vals):
+        if (
+            isinstance(vals, str)
+            or not isinstance(vals, list | tuple | np.ndarray)
+            or not len(vals)
+        ):
             raise InputError(f"action grid: {name} must be a non-empty list of numbers, got {v!r}")
         out = []
         for i, x in enumerate(vals):
@@ -155,7 +159,9 @@ def action_grid(lower, upper, points) -> tuple[tuple[float, ...], ...]:
         )
     pts = [points] * len(lo) if isinstance(points, int | np.integer) else points
     if isinstance(pts, str) or not isinstance(pts, list | tuple | np.ndarray) or not len(pts):
-        raise InputError(f"action grid: points must be an integer or a list of them, got {points!r}")
+        raise InputError(
+            f"action grid: points must be an integer or a list of them, got {points!r}"
+        )
     if len(pts) != len(lo):
         raise InputError(
             f"action grid: points has {len(pts)} entries, lower and upper {len(lo)} (one per "

@@ -13,26 +13,27 @@ resolved by :func:`choose_action_kernel` when an embedding is fitted:
   (:func:`kdrc.embedding.selection.select_regularization`).
 
 **The support check** (:func:`action_support`, run by :func:`kdrc.solve` before any
-backup) refuses a problem action about which the data say nothing.  Its *effective
-count* is a kernel count of the data's actions near it, ``n_eff(a) = Σ_i k(a, a_i)``:
+backup) refuses a problem action about which the data say nothing.  Two numbers:
 
-* delta action kernel: the number of transitions that took exactly ``a``;
-* smooth (stationary, ``k(a, a) = 1``) action kernel: the same kernel with its length
-  scale capped at ``SUPPORT_SCALE`` (0.1) × the std of the data's actions, per
-  dimension (:func:`support_kernel`) — about the number of transitions whose action
-  lies within that distance of ``a``.  The cap keeps the count local: the
-  leave-one-out may choose a wide kernel for smoothness (1.28 std on the TCL, whose
-  response is linear in the action), whose tails would lend mass to actions far
-  outside the data or between two distant levels.
+* its *effective count* under the chosen action kernel, ``n_eff(a) = Σ_i k_A(a, a_i)``
+  (``k_A(a, a) = 1``): for a delta kernel the number of transitions that took exactly
+  ``a``; for a smooth kernel the data mass the kernel gives it.  It must reach
+  ``MIN_EFFECTIVE_COUNT`` (5).
+* smooth (stationary) kernels only, the *local density* of the data's actions at
+  ``a``: the same kernel sum with the length scales capped at ``SUPPORT_SCALE^(1/p)``
+  × the std of the data's actions (0.1 × std in one dimension, 0.32 × std in two;
+  :func:`support_kernel`), divided by its median over the data's own actions (a
+  seeded subsample of at most 500).  It must reach ``MIN_SUPPORT_FRACTION × 2^(1-p)``
+  (0.1 in one dimension; a corner of a p-dimensional box of data has about 2^-p).
 
-It must reach the threshold ``max(MIN_EFFECTIVE_COUNT, MIN_SUPPORT_FRACTION ×
-typical)`` for a smooth kernel and ``MIN_EFFECTIVE_COUNT`` for a delta, where
-``typical`` is the median ``n_eff`` over the data's own actions (a seeded subsample
-of at most 500 of them); the defaults are 5 and 0.1.  In one dimension, with data
-spread evenly, an action at the edge of the data has half the typical count and
-passes, one more than about 0.13 std beyond the edge (1.3 capped length scales), or
-in a gap wider than about 0.3 std, is refused; data at the levels {0, 2} say nothing
-about the action 1.  Delta counts are exact (no extrapolation), so only the absolute
+The density is what refuses an action outside the data: the leave-one-out may choose
+a wide kernel for smoothness (1.28 std on the TCL, whose response is linear in the
+action), whose tails give actions far outside the data, or half-way between two
+distant levels, a large effective count; the capped count stays local.  In one
+dimension, with data spread evenly, an action at the edge of the data has about half
+the typical density and passes; one more than about 0.13 std beyond the edge, or in
+a gap wider than about 0.3 std, is refused; data at the levels {0, 2} say nothing
+about the action 1.  Delta counts are exact (no extrapolation): only the count's
 floor applies.  Kernels that are not stationary (the paper's cubic spline), and sums
 ``k_X + k_A`` (the state kernel weighs every transition), are not checked.
 """
@@ -74,12 +75,12 @@ __all__ = [
 DEFAULT_ACTION_LENGTH_FACTORS = (0.04, 0.08, 0.16, 0.32, 0.64, 1.28)
 #: Smallest effective count of a problem action (any action kernel).
 MIN_EFFECTIVE_COUNT = 5.0
-#: Smallest effective count of a problem action, as a fraction of the median effective
-#: count at the data's own actions (smooth action kernels).
+#: Smallest local density of the data's actions at a problem action (one dimension; in p
+#: dimensions this × 2^(1-p)), relative to the median at the data's actions (smooth kernels).
 MIN_SUPPORT_FRACTION = 0.1
-#: The support check's length scales are at most this × the std of the data's actions.
+#: The local density's length scales are at most this^(1/p) × the std of the data's actions.
 SUPPORT_SCALE = 0.1
-#: Data actions the typical effective count is the median over (a seeded subsample).
+#: Data actions the typical local count is the median over (a seeded subsample).
 _TYPICAL_SUBSAMPLE = 500
 
 _SMOOTH = {"gaussian": Gaussian, "matern52": Matern52, "matern32": Matern32, "laplacian": Laplacian}
@@ -199,34 +200,52 @@ class ActionSupport:
     kernel : str
         The action kernel's name.
     effective_count : tuple of float
-        ``n_eff`` of each problem action, in the problem's order.
-    threshold : float
-        The smallest accepted ``n_eff``.
+        ``n_eff(a) = Σ_i k_A(a, a_i)`` of each problem action under the action kernel, in
+        the problem's order (a delta: the transitions that took exactly ``a``).
+    min_count : float
+        The smallest accepted effective count.
+    density : tuple of float
+        Smooth kernels: the local density of the data's actions at each problem action,
+        relative to the median at the data's own actions (see the module's docstring);
+        empty for a delta.
+    min_density : float
+        The smallest accepted relative density (smooth kernels).
     typical : float or None
-        The median ``n_eff`` over the data's actions (smooth kernels).
+        The median local count at the data's actions (smooth kernels).
     length_scale : float, tuple of float or None
-        The length scale the counts were made with (smooth kernels: the kernel's,
-        capped at ``SUPPORT_SCALE`` × std of the data's actions).
+        The length scale(s) of the local count (smooth kernels).
     """
 
     checked: bool
     kernel: str
     effective_count: tuple[float, ...] = ()
-    threshold: float = 0.0
+    min_count: float = 0.0
+    density: tuple[float, ...] = ()
+    min_density: float = 0.0
     typical: float | None = None
     length_scale: float | tuple[float, ...] | None = None
 
+    def failing(self) -> list[int]:
+        """Indices of the problem actions below either threshold."""
+        out = []
+        for j, c in enumerate(self.effective_count):
+            low_density = bool(self.density) and self.density[j] < self.min_density
+            if c < self.min_count or low_density:
+                out.append(j)
+        return out
+
     def to_dict(self) -> dict:
         """A JSON form (for a result's metadata)."""
+        ls = self.length_scale
         return {
             "checked": self.checked,
             "kernel": self.kernel,
             "effective_count": [round(float(c), 6) for c in self.effective_count],
-            "threshold": float(self.threshold),
+            "min_count": float(self.min_count),
+            "density": [round(float(c), 6) for c in self.density],
+            "min_density": float(self.min_density),
             "typical": None if self.typical is None else float(self.typical),
-            "length_scale": list(self.length_scale)
-            if isinstance(self.length_scale, tuple)
-            else self.length_scale,
+            "length_scale": list(ls) if isinstance(ls, tuple) else ls,
         }
 
 
@@ -243,9 +262,9 @@ def action_support(
     min_fraction: float = MIN_SUPPORT_FRACTION,
     seed: int = 0,
 ) -> ActionSupport:
-    """Effective counts of ``actions`` under the action kernel of ``kernel`` and the threshold.
+    """Effective counts and local densities of ``actions`` under ``kernel``'s action kernel.
 
-    See the module's docstring for the definitions.
+    See the module's docstring for the definitions and thresholds.
     """
     ka = kernel.action
     name = kernel_name(ka)
@@ -253,29 +272,35 @@ def action_support(
         return ActionSupport(False, name)
     A = np.asarray(data_actions, dtype=float)
     Q = np.asarray(actions, dtype=float).reshape(-1, A.shape[1])
+    counts = tuple(ka.matrix(Q, A).sum(axis=1).tolist())
     if isinstance(ka, Delta):
-        counts = ka.matrix(Q, A).sum(axis=1)
-        return ActionSupport(True, name, tuple(counts.tolist()), float(min_count))
+        return ActionSupport(True, name, counts, float(min_count))
     kl = support_kernel(ka, A)
-    counts = kl.matrix(Q, A).sum(axis=1)
-    m = A.shape[0]
+    m, p = A.shape
     n = min(m, _TYPICAL_SUBSAMPLE)
     idx = np.random.default_rng(seed).choice(m, size=n, replace=False) if n < m else np.arange(m)
     typical = float(np.median(kl.matrix(A[idx], A).sum(axis=1)))
-    threshold = max(float(min_count), float(min_fraction) * typical)
+    density = kl.matrix(Q, A).sum(axis=1) / typical
     return ActionSupport(
-        True, name, tuple(counts.tolist()), threshold, typical, length_scale_of(kl)
+        True,
+        name,
+        counts,
+        float(min_count),
+        tuple(density.tolist()),
+        float(min_fraction) * 2.0 ** (1 - p),
+        typical,
+        length_scale_of(kl),
     )
 
 
 def support_kernel(kernel: Kernel, data_actions: np.ndarray) -> Kernel:
-    """The stationary ``kernel`` with its length scales capped at ``SUPPORT_SCALE`` × std.
+    """The stationary ``kernel`` with its length scales capped at ``SUPPORT_SCALE^(1/p)`` × std.
 
-    The support check counts with it, so that the count stays local to the action
-    (see the module's docstring).
+    The local density is counted with it (see the module's docstring).
     """
-    sd = np.std(np.asarray(data_actions, dtype=float), axis=0)
-    cap = SUPPORT_SCALE * np.where(sd > 0, sd, 1.0)
+    A = np.asarray(data_actions, dtype=float)
+    sd = np.std(A, axis=0)
+    cap = SUPPORT_SCALE ** (1.0 / A.shape[1]) * np.where(sd > 0, sd, 1.0)
     ls = np.broadcast_to(np.asarray(length_scale_of(kernel), dtype=float), cap.shape)
     new = np.minimum(ls, cap)
     value = float(new[0]) if new.size == 1 else tuple(new.tolist())
@@ -287,28 +312,30 @@ def support_kernel(kernel: Kernel, data_actions: np.ndarray) -> Kernel:
 def check_action_support(
     kernel: StateActionKernel, data_actions: np.ndarray, actions: np.ndarray, *, seed: int = 0
 ) -> ActionSupport:
-    """:func:`action_support`, raising :class:`InputError` for an action below the threshold.
+    """:func:`action_support`, raising :class:`InputError` for an action below a threshold.
 
-    The message names the first such action, its effective count, the threshold and
-    the fix (and how many other actions fall short).
+    The message names the first such action, its effective count (and relative
+    density), the thresholds and the fix, and how many other actions fall short.
     """
     sup = action_support(kernel, data_actions, actions, seed=seed)
     if not sup.checked:
         return sup
-    Q = np.asarray(actions, dtype=float).reshape(len(sup.effective_count), -1)
-    low = [j for j, c in enumerate(sup.effective_count) if c < sup.threshold]
+    low = sup.failing()
     if not low:
         return sup
     j = low[0]
+    Q = np.asarray(actions, dtype=float).reshape(len(sup.effective_count), -1)
     A = np.asarray(data_actions, dtype=float)
     lo, hi = _fmt(tuple(A.min(axis=0).tolist())), _fmt(tuple(A.max(axis=0).tolist()))
     more = f" (and {len(low) - 1} more problem action(s))" if len(low) > 1 else ""
-    if sup.typical is None:
+    count = f"effective count {sup.effective_count[j]:.3g}"
+    if not sup.density:
         levels = _levels(A)
         shown = levels[:10].tolist()
         held = str(shown) if len(levels) <= 10 else f"{str(shown)[:-1]}, ...] ({len(levels)})"
+        what = f"{count} < {sup.min_count:g}"
         how = (
-            f"the delta action kernel counts the transitions that took exactly this action; "
+            "the delta action kernel counts the transitions that took exactly this action; "
             f"the data's actions are {held}"
         )
         fix = (
@@ -318,11 +345,18 @@ def check_action_support(
             "kernel fitted with the problem's actions: fit(transitions, actions=...))"
         )
     else:
+        dens = sup.density[j]
+        if sup.effective_count[j] < sup.min_count:
+            what = f"{count} < {sup.min_count:g} under the {sup.kernel} action kernel"
+        else:
+            what = (
+                f"{count}, but the data's actions there are {dens:.3g} × as dense as at a "
+                f"typical data action, < {sup.min_density:.3g}"
+            )
         how = (
-            f"Σ_i k(a, a_i) under the {sup.kernel} action kernel at length scale "
-            f"{_fmt(sup.length_scale)}; the threshold "
-            f"is max({MIN_EFFECTIVE_COUNT:g}, {MIN_SUPPORT_FRACTION:g} × {sup.typical:.4g}, the "
-            f"median count at the data's actions); the data's actions span {lo} to {hi}"
+            f"{sup.kernel} action kernel, length scale {_fmt(length_scale_of(kernel.action))}; "
+            f"density: Σ_i k(a, a_i) at length scale {_fmt(sup.length_scale)} over its median "
+            f"{sup.typical:.4g} at the data's actions; the data's actions span {lo} to {hi}"
         )
         fix = (
             "choose problem actions among the data's actions (e.g. problem.actions = "
@@ -330,8 +364,7 @@ def check_action_support(
             "transitions near it"
         )
     raise InputError(
-        f"problem action {Q[j].tolist()} is outside the data's support: effective count "
-        f"{sup.effective_count[j]:.3g} < threshold {sup.threshold:.3g} ({how}){more}; "
+        f"problem action {Q[j].tolist()} is outside the data's support: {what} ({how}){more}; "
         f"no value is computed from no data: {fix}"
     )
 

@@ -77,9 +77,14 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
     ----------
     kernel : StateActionKernel, optional
         Kernel on state-action pairs.  Default: product of a Gaussian state
-        kernel (length scale 0.1 × std of the next states) and a delta action
-        kernel.  Its state kernel is also the *output* kernel ``k_X`` that
-        defines the RKHS of next-state functions (MMD, RKHS norms).
+        kernel (length scale 0.1 × std of the next states) and the automatic
+        action kernel (:class:`~kdrc.kernels.base.AutoAction`): a delta kernel
+        when the data's actions are a few repeated values (holding the actions
+        given to :meth:`fit`), else a Gaussian whose length scale the
+        leave-one-out selection picks (:mod:`kdrc.embedding.actions`).  An
+        ``AutoAction`` may also be given explicitly in a kernel.  Its state kernel
+        is also the *output* kernel ``k_X`` that defines the RKHS of next-state
+        functions (MMD, RKHS norms).
     regularization : float or "auto"
         λ > 0 in the named ``convention``, or ``"auto"``: chosen by closed-form
         leave-one-out error (see :func:`select_regularization`).
@@ -118,7 +123,16 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
     ----------
     transitions_ : Transitions
     kernel_ : StateActionKernel
-        The kernel actually used (γ possibly selected).
+        The kernel actually used (γ possibly selected; an automatic action kernel
+        replaced by the one chosen).
+    action_kernel_ : Kernel
+        ``kernel_.action``: the action kernel used.
+    action_length_scale_ : float, tuple of float or None
+        Its length scale(s) (None for a delta or a kernel without one).
+    action_rule_ : str
+        How it was chosen, in words (``"delta: the data's actions take 2 distinct
+        values, repeated"``, ``"gaussian: ..."``, or ``"given: ..."``); also in a
+        result's ``metadata["action_kernel"]`` with the support check's counts.
     output_kernel_ : Kernel
         ``output_kernel``, or the state kernel as given.
     lambda_eff_ : float

@@ -1,6 +1,7 @@
 """Kernels on states and actions, low-rank factors of their Gram matrices, feature maps."""
 
 from kdrc.kernels.base import (
+    AutoAction,
     CubicSpline,
     Delta,
     Gaussian,
@@ -16,6 +17,7 @@ from kdrc.kernels.features import Nystrom, RandomFourier
 from kdrc.kernels.lowrank import pivoted_cholesky
 
 __all__ = [
+    "AutoAction",
     "CubicSpline",
     "Delta",
     "Gaussian",
