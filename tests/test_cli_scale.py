@@ -135,8 +135,13 @@ def test_simulate_every_system(tmp_path, name):
     tr = read_transitions(tmp_path / "a.csv", spec.state_names, spec.action_names, nxt)
     assert tr.m == 30 and tr.state_dim == len(spec.state_names)
     assert np.all(tr.states >= np.asarray(spec.lower)) and np.all(tr.states <= spec.upper)
-    acts = {tuple(a) for a in spec().actions}
-    assert {tuple(a) for a in tr.actions.tolist()} <= acts
+    box = getattr(spec(), "action_box", None)
+    if box is not None:  # continuous actions (tcl-power): uniform in the box
+        assert np.all(tr.actions >= box[0]) and np.all(tr.actions <= box[1])
+        assert len(np.unique(tr.actions)) == tr.m
+    else:
+        acts = {tuple(a) for a in spec().actions}
+        assert {tuple(a) for a in tr.actions.tolist()} <= acts
     ok(run("simulate", name, "-n", 30, "--seed", 4, "--out", tmp_path / "b.csv", "-q"))
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
 

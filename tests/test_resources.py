@@ -239,7 +239,7 @@ def test_cli_refuses_or_warns_a_long_horizon(data, monkeypatch):
     assert not (data / "long").exists()
 
 
-def _stop(self, transitions):
+def _stop(self, transitions, **kwargs):
     raise KdrcError("stopped before the fit")
 
 

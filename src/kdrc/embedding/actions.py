@@ -373,7 +373,7 @@ def _fmt(ls) -> str:
     if ls is None:
         return "?"
     if isinstance(ls, tuple):
-        return "(" + ", ".join(f"{v:.4g}" for v in ls) + ")"
+        return "[" + ", ".join(f"{v:.4g}" for v in ls) + "]"
     return f"{ls:.4g}"
 
 
