@@ -15,8 +15,9 @@ figure ``docs/continuous_actions.png`` (value against truth).
 
 Speed.  At the paper's size (m = 7000, actions {0, 1}, 18 transitions, 35 points) the
 default kernel must pick the delta and cost what the explicit delta costs: fit + solve
-of each, interleaved ``--repeats`` times in this process, the ratios of the medians and of the
-minima (the minimum is the steadier on a shared machine).
+of each, interleaved ``--repeats`` times in this process (ABBA order), the ratios of
+the medians and of the minima, in wall-clock and in process CPU time (the steadier
+on a shared machine).
 
 Run:  .venv/bin/python benchmarks/continuous_actions.py [--samples 7000] [--seeds 1 2 3 4 5]
       [--noise-sd SD] [--repeats 3] [--threads 1] [--figure docs/continuous_actions.png]
@@ -118,11 +119,13 @@ def speed(args) -> None:
     grid = np.linspace(18.0, 23.0, 35)[:, None]
     state = kdrc.ConditionalMeanEmbedding().fit(data).kernel_.state  # (warm up)
     del state
-    times: dict[str, list[float]] = {"default (auto)": [], "explicit delta": []}
+    names = ("default (auto)", "explicit delta")
+    times: dict[str, list[float]] = {k: [] for k in names}
+    cpu: dict[str, list[float]] = {k: [] for k in names}
     values = {}
-    for _ in range(args.repeats):
-        for name in times:
-            t0 = time.perf_counter()
+    for i in range(args.repeats):
+        for name in names if i % 2 == 0 else names[::-1]:  # ABBA: no order advantage
+            t0, c0 = time.perf_counter(), time.process_time()
             if name == "explicit delta":
                 from kdrc.embedding.selection import default_state_kernel
 
@@ -132,18 +135,21 @@ def speed(args) -> None:
                 cme = kdrc.ConditionalMeanEmbedding().fit(data, actions=problem.action_array)
             r = kdrc.solve(problem, cme, points=grid)
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
             values[name] = (r.values, cme.action_summary()["kernel"])
-    same = np.array_equal(values["default (auto)"][0], values["explicit delta"][0])
-    med = {k: float(np.median(v)) for k, v in times.items()}
+    same = np.array_equal(values[names[0]][0], values[names[1]][0])
     print(
         f"speed at m = {args.speed_samples}, actions {{0, 1}}: default picks "
-        f"{values['default (auto)'][1]!r}; identical values: {same}"
+        f"{values[names[0]][1]!r}; identical values: {same}; {args.repeats} rounds, "
+        f"{args.threads} thread(s)"
     )
-    for k, v in times.items():
-        print(f"  {k}: fit + solve {', '.join(f'{t:.2f}' for t in v)} s (median {med[k]:.2f})")
-    ratio = med["default (auto)"] / med["explicit delta"]
-    best = min(times["default (auto)"]) / min(times["explicit delta"])
-    print(f"  ratio default / explicit delta: {ratio:.3f} (medians), {best:.3f} (minima)")
+    for label, rec in (("wall", times), ("cpu", cpu)):
+        med = {k: float(np.median(v)) for k, v in rec.items()}
+        for k, v in rec.items():
+            print(f"  {label} {k}: {', '.join(f'{t:.2f}' for t in v)} s (median {med[k]:.2f})")
+        ratio = med[names[0]] / med[names[1]]
+        best = min(rec[names[0]]) / min(rec[names[1]])
+        print(f"  {label} ratio default / explicit delta: {ratio:.3f} (medians), {best:.3f} (min)")
 
 
 def main() -> None:

@@ -157,7 +157,7 @@ def test_check_refuses_and_warns(monkeypatch):
 
 
 def _no_fit(monkeypatch):
-    def fail(self, transitions):
+    def fail(self, transitions, **kwargs):
         raise AssertionError("the embedding was fitted")
 
     monkeypatch.setattr(ConditionalMeanEmbedding, "fit", fail)

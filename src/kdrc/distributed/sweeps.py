@@ -21,7 +21,7 @@ from kdrc.core.validation import as_matrix
 from kdrc.distributed.cluster import _STATS, Scheduler, _scatter_one, connect
 from kdrc.embedding.base import clone
 from kdrc.embedding.cme import ConditionalMeanEmbedding
-from kdrc.kernels.base import Delta, Gaussian, StateActionKernel
+from kdrc.kernels.base import AutoAction, Gaussian, StateActionKernel
 
 __all__ = ["sweep"]
 
@@ -53,7 +53,7 @@ def _kernel_for(template: StateActionKernel | None, gamma) -> StateActionKernel 
     if gamma is None:
         return template
     if template is None:
-        return StateActionKernel(Gaussian(gamma), Delta())
+        return StateActionKernel(Gaussian(gamma), AutoAction())
     if not isinstance(template.state, Gaussian):
         raise InputError(
             f"gamma sweeps need a Gaussian state kernel, the kernel has "
@@ -78,9 +78,9 @@ def _gamma_of(kernel) -> Any:
     return list(g) if isinstance(g, tuple) else g
 
 
-def _fit(cme: ConditionalMeanEmbedding, tr: Transitions) -> ConditionalMeanEmbedding:
+def _fit(cme: ConditionalMeanEmbedding, tr: Transitions, actions=None) -> ConditionalMeanEmbedding:
     _STATS["fits"] += 1
-    return cme.fit(tr)
+    return cme.fit(tr, actions=actions)
 
 
 def _sweep_task(data: Any, spec: _SweepSpec, cfg: _Config) -> list[dict[str, Any]]:
@@ -93,7 +93,7 @@ def _sweep_task(data: Any, spec: _SweepSpec, cfg: _Config) -> list[dict[str, Any
             )
         cme = _point_embedding(spec.embedding, cfg)
         t0 = time.perf_counter()
-        _fit(cme, tr)
+        _fit(cme, tr, spec.problem.action_array)
         t1 = time.perf_counter()
         res = solve(spec.problem, cme, spec.ambiguity, points=spec.points)
         t2 = time.perf_counter()
@@ -232,7 +232,7 @@ def sweep(
     gammas : sequence of (float, sequence of float or None)
         γ of a Gaussian state kernel (one value or one per dimension): the
         template's kernel with its state kernel replaced (default: a product of
-        Gaussian(γ) and a delta action kernel), and the bandwidth is not
+        Gaussian(γ) and the automatic action kernel), and the bandwidth is not
         selected.  None: the template's kernel and bandwidth setting.
     seeds : sequence of int, optional
         Seeds passed to a callable ``data`` (required with one, not allowed
