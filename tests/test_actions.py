@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 import kdrc
@@ -437,3 +439,49 @@ def test_cli_action_outside_the_support_is_one_line_and_exit_1(tmp_path):
         and "problem action [1.5] is outside the data's support" in err
     )
     assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------- properties
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-100, 100), st.floats(0.01, 50), st.integers(1, 4)
+        ),  # lower, width, points
+        min_size=1,
+        max_size=3,
+    )
+)
+def test_action_grid_is_the_tensor_grid_of_the_box(dims):
+    lower = [lo for lo, _, _ in dims]
+    upper = [lo + w for lo, w, _ in dims]
+    points = [k for _, _, k in dims]
+    g = np.array(action_grid(lower, upper, points))
+    assert g.shape == (int(np.prod(points)), len(dims))
+    assert len({tuple(r) for r in g.tolist()}) == g.shape[0]
+    for d, (lo, hi, k) in enumerate(zip(lower, upper, points, strict=True)):
+        assert np.all(g[:, d] >= lo) and np.all(g[:, d] <= hi)
+        assert g[:, d].min() == lo and (k == 1 or g[:, d].max() == hi)
+        assert len(np.unique(g[:, d])) == k
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(st.integers(0, 10_000), st.floats(0.05, 10.0), st.floats(-5.0, 5.0))
+def test_support_accepts_the_interior_and_refuses_beyond_the_data(seed, width, shift):
+    """Dense 1-D data (m = 400, uniform on [shift, shift + width]): actions in the middle
+    80 % pass and one 0.5 std beyond either end fails, for a kernel as wide as the data
+    or ten times wider (the capped density decides).  A kernel of 0.01 std holds about 3
+    transitions (400 × 0.01 × 0.29 × 2.5), near the floor of 5, so only its refusal
+    beyond the data is asserted."""
+    rng = np.random.default_rng(seed)
+    A = shift + width * rng.uniform(0, 1, (400, 1))
+    sd = float(A.std())
+    inside = shift + width * np.linspace(0.1, 0.9, 9)[:, None]
+    outside = np.array([[A.min() - 0.5 * sd], [A.max() + 0.5 * sd]])
+    for ell, inside_ok in ((0.01 * sd, False), (sd, True), (10 * sd, True)):
+        kernel = StateActionKernel(Gaussian(1.0), Gaussian.from_length_scale(ell))
+        if inside_ok:
+            assert action_support(kernel, A, inside).failing() == []
+        assert action_support(kernel, A, outside).failing() == [0, 1]
