@@ -68,6 +68,8 @@ __all__ = [
     "check_action_support",
     "choose_action_kernel",
     "is_delta_choice",
+    "kernel_name",
+    "length_scale_of",
     "support_kernel",
 ]
 
@@ -375,8 +377,3 @@ def _fmt(ls) -> str:
     if isinstance(ls, tuple):
         return "[" + ", ".join(f"{v:.4g}" for v in ls) + "]"
     return f"{ls:.4g}"
-
-
-def resolve_auto(kernel: StateActionKernel, choice: ActionChoice) -> StateActionKernel:
-    """``kernel`` with its automatic action kernel replaced by the choice's kernel."""
-    return replace(kernel, action=choice.kernel)
