@@ -190,7 +190,7 @@ def test_check_refuses_and_warns(monkeypatch):
 
 
 def _no_fit(monkeypatch):
-    def fail(self, transitions):
+    def fail(self, transitions, **kwargs):
         raise AssertionError("the embedding was fitted")
 
     monkeypatch.setattr(ConditionalMeanEmbedding, "fit", fail)
@@ -272,7 +272,7 @@ def test_cli_refuses_or_warns_a_long_horizon(data, monkeypatch):
     assert not (data / "long").exists()
 
 
-def _stop(self, transitions):
+def _stop(self, transitions, **kwargs):
     raise KdrcError("stopped before the fit")
 
 

@@ -44,12 +44,21 @@ _EXPORTS: dict[str, str] = {
         "kdrc.core.errors",
     ),
     **dict.fromkeys(
-        ("Box", "CostProblem", "Predicate", "QuadraticCost", "ReachAvoidProblem", "SafetyProblem"),
+        (
+            "Box",
+            "CostProblem",
+            "Predicate",
+            "QuadraticCost",
+            "ReachAvoidProblem",
+            "SafetyProblem",
+            "action_grid",
+        ),
         "kdrc.core.problems",
     ),
     "Transitions": "kdrc.core.transitions",
     **dict.fromkeys(
         (
+            "AutoAction",
             "CubicSpline",
             "Delta",
             "Gaussian",
@@ -91,6 +100,7 @@ _EXPORTS: dict[str, str] = {
             "AdditiveNoiseSystem",
             "DiagonalGaussian",
             "DoubleIntegrator",
+            "PowerTCL",
             "SystemSpec",
             "TransitionSampler",
             "authors_tcl_noise",
@@ -105,6 +115,7 @@ __all__ = [
     "SYSTEMS",
     "TCL",
     "AdditiveNoiseSystem",
+    "AutoAction",
     "Box",
     "ConditionalMeanEmbedding",
     "Config",
@@ -131,6 +142,7 @@ __all__ = [
     "NotFittedError",
     "NumericalError",
     "Nystrom",
+    "PowerTCL",
     "Predicate",
     "QuadraticCost",
     "RKHSNorm",
@@ -145,6 +157,7 @@ __all__ = [
     "TransitionSampler",
     "Transitions",
     "__version__",
+    "action_grid",
     "authors_tcl_noise",
     "check_is_fitted",
     "clone",
@@ -213,6 +226,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         QuadraticCost,
         ReachAvoidProblem,
         SafetyProblem,
+        action_grid,
     )
     from kdrc.core.transitions import Transitions
     from kdrc.core.validation import check_is_fitted
@@ -223,6 +237,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from kdrc.io.policy import load_policy
     from kdrc.io.tables import read_transitions, write_transitions_csv
     from kdrc.kernels.base import (
+        AutoAction,
         CubicSpline,
         Delta,
         Gaussian,
@@ -247,6 +262,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         AdditiveNoiseSystem,
         DiagonalGaussian,
         DoubleIntegrator,
+        PowerTCL,
         SystemSpec,
         TransitionSampler,
         authors_tcl_noise,
