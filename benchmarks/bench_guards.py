@@ -66,22 +66,17 @@ def _accepted(config_path: Path, limit: str) -> tuple[bool, str, float, float]:
         config.check_resources()  # the grid alone (counted below), before the data
     except ResourceError as exc:
         return False, str(exc), 0.0, 0.0
+    points = config.grid().shape[0]  # (builds the grid: checked, before the spy)
+    cme, ambiguity = config.build_embedding(tr), config.build_ambiguity()
     resources.check = spy
     try:
-        _check_resources(
-            config,
-            tr,
-            config.build_embedding(tr),
-            config.grid().shape[0],
-            config.build_ambiguity(),
-            writes=True,
-        )
+        _check_resources(config, tr, cme, points, ambiguity, writes=True)
     except ResourceError as exc:
         return False, str(exc), 0.0, 0.0
     finally:
         resources.check = real
     # the grid's own array is counted by Config.check_resources; it coexists
-    grid = resources.grid_bytes(config.grid().shape[0], tr.state_dim)
+    grid = resources.grid_bytes(points, tr.state_dim)
     return True, "", sum(n.bytes for n in seen) + grid, sum(n.time for n in seen)
 
 

@@ -44,6 +44,7 @@ SUBPACKAGES = (
     "pipeline",
     "distributed",
     "validation",
+    "gym",
     "experiments",
     "cli",
 )
