@@ -13,6 +13,7 @@ from cli_issue_problem_file import EXAMPLE
 from kdrc.ambiguity.base import stage_flops
 from kdrc.ambiguity.mmd_ball import MMDBall
 from kdrc.ambiguity.mmd_support import EXACT_FLOPS, PATH_FLOPS, MMDSupport
+from kdrc.ambiguity.moment import LP_FLOPS, Moment
 from kdrc.cli.app import app
 from kdrc.control import dp
 from kdrc.core import resources
@@ -103,6 +104,10 @@ def test_worst_case_and_writing_estimates_by_hand():
         100 * 2 * EXACT_FLOPS * 11
     )
     assert stage_flops(MMDBall((0.01,)), m=7000, queries=7035, actions=2, radii=1) == 0.0
+    # the moment set: one LP per query and action over the m next states
+    assert stage_flops(Moment(), m=7000, queries=7035, actions=2, radii=1) == pytest.approx(
+        7035 * 2 * LP_FLOPS * 7000
+    )
     # the paper-size serial DP took 86 s (docs/mmd-support.md): the estimate is that order
     paper = 18 * stage_flops(spec, m=7000, queries=7035, actions=2, radii=1)
     assert 30 < paper / resources.FLOPS_PER_SECOND < 300

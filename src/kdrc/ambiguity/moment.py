@@ -12,7 +12,10 @@ from kdrc.core.errors import InputError
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.solvers.moment import MomentWarmStart, moment_worst_case
 
-__all__ = ["Moment"]
+__all__ = ["LP_FLOPS", "Moment"]
+
+#: Flop equivalents of one moment LP per support point, for the resource estimate.
+LP_FLOPS = 5.0
 
 
 @register
@@ -81,6 +84,13 @@ class Moment:
     @property
     def radii(self) -> tuple[float, ...]:
         return (0.0,)
+
+    def stage_flops(self, *, m: int, queries: int, actions: int, radii: int) -> float:
+        """Flops of one stage's LPs (:func:`kdrc.ambiguity.base.stage_flops`): one per
+        query and action over the m next states, :data:`LP_FLOPS` a point — the
+        paper-size DP's 33 µs an LP over 7000 points (benchmarks/bench_moment.py,
+        scalar states, warm-started) at 10⁹ flop/s."""
+        return float(queries) * actions * LP_FLOPS * m
 
     def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundMoment:
         noise, system = None, None
