@@ -66,6 +66,7 @@ _EXPORTS: dict[str, str] = {
     "RKHSNorm": "kdrc.embedding.rkhs",
     "clone": "kdrc.embedding.base",
     "check_is_fitted": "kdrc.core.validation",
+    "Calibrated": "kdrc.ambiguity.calibrated",
     "MMDBall": "kdrc.ambiguity.mmd_ball",
     "MMDSupport": "kdrc.ambiguity.mmd_support",
     "Moment": "kdrc.ambiguity.moment",
@@ -105,6 +106,7 @@ __all__ = [
     "TCL",
     "AdditiveNoiseSystem",
     "Box",
+    "Calibrated",
     "ConditionalMeanEmbedding",
     "Config",
     "ConfigError",
@@ -182,6 +184,7 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
+    from kdrc.ambiguity.calibrated import Calibrated
     from kdrc.ambiguity.mmd_ball import MMDBall
     from kdrc.ambiguity.mmd_support import MMDSupport
     from kdrc.ambiguity.moment import Moment

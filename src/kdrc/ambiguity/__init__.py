@@ -3,7 +3,9 @@
 - :mod:`~kdrc.ambiguity.base`: the protocol (:class:`AmbiguitySet`,
   :class:`BoundAmbiguity`, :class:`WorstCase`, :class:`Bound`) and the registry;
 - :mod:`~kdrc.ambiguity.nominal`, :mod:`~kdrc.ambiguity.mmd_ball`,
-  :mod:`~kdrc.ambiguity.mmd_support`, :mod:`~kdrc.ambiguity.moment`: the sets;
+  :mod:`~kdrc.ambiguity.mmd_support`, :mod:`~kdrc.ambiguity.moment`,
+  :mod:`~kdrc.ambiguity.calibrated`:
+  the sets;
 - :mod:`~kdrc.ambiguity.calibration`: the bootstrap radius (``radii = "auto"``).
 """
 
@@ -23,6 +25,7 @@ from kdrc.ambiguity.nominal import Nominal
 from kdrc.ambiguity.mmd_ball import MMDBall
 from kdrc.ambiguity.mmd_support import MMDSupport
 from kdrc.ambiguity.moment import Moment
+from kdrc.ambiguity.calibrated import Calibrated
 # isort: on
 
 __all__ = [
@@ -30,6 +33,7 @@ __all__ = [
     "AmbiguitySet",
     "Bound",
     "BoundAmbiguity",
+    "Calibrated",
     "MMDBall",
     "MMDSupport",
     "Moment",

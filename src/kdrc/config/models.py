@@ -440,6 +440,9 @@ class AmbiguityConfig(SpecTable):
         spec = cls.registry[name]
         if "radii" not in data or "radii" in {f.name for f in dataclasses.fields(spec)}:
             return data
+        refused = getattr(spec, "radii_refused", None)
+        if isinstance(refused, str):  # a set that chooses its own slack (calibrated)
+            raise fail(refused, key="radii")
         try:
             fixed = [float(r) for r in spec().radii]
         except (TypeError, AttributeError, KdrcError):  # no default instance or no radii

@@ -431,6 +431,47 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
             B = B / _safe_denominator(B.sum(axis=2))[..., None]
         return B
 
+    def effective_sizes(self, actions, *, gram: np.ndarray | QueryGram, block: int = 512):
+        """Kish effective sample size ``(Σ_i β_i)² / Σ_i β_i²`` at every query and action.
+
+        Without the (n, M, m) array of :meth:`weights`: queries are taken ``block`` at a
+        time and, for a product with a delta action kernel, each action's weights are
+        solved in its own block of ``K_Y`` only.  The size does not depend on the
+        normalisation of the weights; it is 0 where every weight is 0.
+
+        Returns
+        -------
+        (n, M) array
+        """
+        check_is_fitted(self)
+        qg = gram if isinstance(gram, QueryGram) else QueryGram(np.asarray(gram))
+        acts = as_matrix(actions, "actions", self.transitions_.action_dim)
+        n, M = qg.shape[0], acts.shape[0]
+        s1, s2 = np.zeros((n, M)), np.zeros((n, M))
+        groups = None if isinstance(self._factor, FeatureCME) else self._factor.groups
+        for lo in range(0, n, block):
+            sl = slice(lo, min(n, lo + block))
+            if groups is None:
+                if qg.matrix is not None:
+                    part = QueryGram(qg.matrix[sl])
+                else:
+                    part = QueryGram(None, qg.features[sl], qg.m)
+                W = self.weights(None, acts, gram=part)
+                s1[sl] = W.sum(axis=2)
+                s2[sl] = np.einsum("nam,nam->na", W, W)
+                continue
+            G = qg.matrix[sl]
+            for j, a in enumerate(acts):
+                hit = np.flatnonzero(np.all(self._group_actions == a, axis=1))
+                if not hit.size:
+                    continue
+                g = int(hit[0])
+                B = self._factor.factors[g].solve(G[:, groups[g]].T)  # (m_g, block)
+                s1[sl, j] = B.sum(axis=0)
+                s2[sl, j] = np.einsum("ib,ib->b", B, B)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(s2 > 0, s1 * s1 / np.where(s2 > 0, s2, 1.0), 0.0)
+
     def weights(self, states, actions, *, gram: np.ndarray | None = None) -> np.ndarray:
         """CME weights β(x, a) for every query state and action: (n, M, m).
 

@@ -1,0 +1,285 @@
+"""The calibrated set (``calibrated``): the band's worst case against an LP, its
+invariants, a reduced-size coverage check on the TCL, and its bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+from scipy.optimize import linprog
+from typer.testing import CliRunner
+
+import kdrc
+from kdrc.ambiguity.calibrated import _thresholds, backup_level, min_transitions
+from kdrc.cli.app import app
+from kdrc.core.errors import InputError
+from kdrc.reference.groundtruth import grid_dp
+from kdrc.solvers.band import (
+    band_lower,
+    band_worst_case,
+    cp_table,
+    cp_upper,
+    kish,
+    monotone_cdf,
+)
+
+
+# --------------------------------------------------------------- the band's worst case
+def lp_worst_case(w, u, n_eff, alpha):
+    """inf E_Q[u] over laws Q on the sample values plus an atom at 0 (the 'outside'
+    atom: the values' lower bound) with Q(u < t) <= U(t) at every distinct value t > 0,
+    as a linear programme solved by HiGHS (an independent answer)."""
+    w = w / w.sum()
+    t = np.unique(u[u > 0])
+    atoms = np.concatenate([[0.0], u])  # atom 0: outside
+    below = (atoms[None, :] < t[:, None]).astype(float)  # (L, m + 1)
+    F = monotone_cdf(below[:, 1:] @ w)
+    U = np.maximum.accumulate(cp_upper(n_eff, F, alpha))
+    res = linprog(
+        atoms,
+        A_ub=below,
+        b_ub=U,
+        A_eq=np.ones((1, atoms.size)),
+        b_eq=[1.0],
+        bounds=(0, None),
+        method="highs",
+    )
+    assert res.status == 0
+    return res.fun
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_band_worst_case_matches_an_lp(seed):
+    # HiGHS solves the LP to ~1e-9; the closed form is exact (with thresholds at every
+    # distinct value there is no rounding)
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(3, 15))
+    u = rng.choice([0.0, 0.3, 0.7, 1.0], size=m) if seed % 2 else rng.uniform(size=m)
+    w = rng.dirichlet(np.ones(m) * 0.7, size=3)
+    n_eff = kish(w) if seed < 3 else np.full(3, 50.0)
+    alpha = [0.05, 0.2, 0.5][seed % 3]
+    closed = band_worst_case(w, u, n_eff, alpha)
+    for i in range(3):
+        assert closed[i] == pytest.approx(lp_worst_case(w[i], u, n_eff[i], alpha), abs=1e-8)
+
+
+def test_cp_upper_is_the_clopper_pearson_bound():
+    # integer cases against scipy's beta quantile, and the zero-success closed form
+    n, s = np.array([10, 40, 40, 7]), np.array([0, 3, 39, 7])
+    got = cp_upper(n, s / n, 0.1)
+    want = np.where(s < n, stats.beta.ppf(0.9, s + 1, np.maximum(n - s, 1)), 1.0)
+    np.testing.assert_allclose(got, want, rtol=1e-10)
+    assert got[0] == pytest.approx(1 - 0.1 ** (1 / 10), rel=1e-10)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(1.0, 5000.0),
+    st.floats(0.0, 1.0),
+    st.floats(0.01, 0.6),
+)
+def test_the_table_is_conservative(n, f, alpha):
+    # n rounded down and F up: never below the exact bound (to float rounding)
+    table = cp_table(alpha)
+    looked = table.lookup(np.array([n]), np.array([[f]]))[0, 0]
+    assert looked >= cp_upper(n, f, alpha) - 1e-12
+    assert looked <= cp_upper(n / table.ratio, min(1.0, f + 1.0 / table.cells), alpha) + 1e-9
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.5, 0.999), st.floats(0.5, 0.999))
+def test_robust_value_is_monotone_in_the_confidence(seed, c1, c2):
+    # a higher confidence, a smaller per-backup level, a wider band, a lower value;
+    # and never above the nominal expectation (the set contains the weighted law)
+    rng = np.random.default_rng(seed)
+    m = 12
+    u = rng.uniform(size=m) * (rng.uniform(size=m) > 0.2)
+    w = rng.dirichlet(np.ones(m), size=2)
+    lo, hi = sorted((c1, c2))
+    ne = kish(w)
+    v_lo = band_worst_case(w, u, ne, backup_level(lo))
+    v_hi = band_worst_case(w, u, ne, backup_level(hi))
+    assert np.all(v_hi <= v_lo + 1e-12)
+    assert np.all(v_lo <= w @ u + 1e-12)
+
+
+def test_thresholds_keep_every_value_when_few_and_the_top_always():
+    u = np.array([0.0, 0.5, 0.5, 1.0])
+    np.testing.assert_array_equal(_thresholds(u, 8), [0.5, 1.0])
+    many = np.random.default_rng(0).uniform(size=500)
+    t = _thresholds(many, 16)
+    assert t.size <= 16 and t[-1] == many.max() and np.all(np.isin(t, many))
+
+
+def test_rounded_thresholds_only_lower_the_bound():
+    rng = np.random.default_rng(3)
+    u = rng.uniform(size=200)
+    w = rng.dirichlet(np.ones(200), size=4)
+    ne = kish(w)
+    exact = band_worst_case(w, u, ne, 0.2)
+    t = _thresholds(u, 10)
+    F = monotone_cdf(w @ (u[:, None] < t[None, :]).astype(float))
+    rough = band_lower(t, np.maximum.accumulate(cp_upper(ne[:, None], F, 0.2), axis=1))
+    assert np.all(rough <= exact + 1e-12) and np.all(rough >= exact - 0.1)
+
+
+# ----------------------------------------------------------------------- in the DP
+TCL_NOISE = stats.norm(0.0, 0.4)
+
+
+def _tcl_problem(horizon=6):
+    return kdrc.SafetyProblem(
+        horizon=horizon, actions=[[0.0], [1.0]], safe_set=kdrc.Box([19.0], [22.0])
+    )
+
+
+def _fit(m, seed):
+    data = kdrc.sample_transitions(kdrc.TCL(noise=TCL_NOISE), m, lower=[19], upper=[22], seed=seed)
+    return kdrc.ConditionalMeanEmbedding(
+        kdrc.StateActionKernel(kdrc.Gaussian(100.0), kdrc.Delta())
+    ).fit(data)
+
+
+def test_reduced_coverage_on_the_tcl():
+    # K = 4 data sets of m = 600, 6 stages, 15 points in S.  The benchmark measures
+    # coverage 1.000 at m = 1000–7000 with 18 stages; at this size the band is wider
+    # (n_eff ~ 40), so >= 0.9 of the (data set, point) pairs must hold with a margin.
+    # Robust <= nominal at every point (the set contains the weighted law, up to the
+    # signed weights' rounding: 1e-6).  A broken band (e.g. dropping the zero-success
+    # term, or the wrong side for a level) fails the first or the last assertion.
+    system = kdrc.TCL(noise=TCL_NOISE)
+    problem = _tcl_problem()
+    xs = np.linspace(19.05, 21.95, 15)[:, None]
+    covered, ratios = [], []
+    for k in range(4):
+        cme = _fit(600, 50 + k)
+        res = kdrc.solve(problem, cme, kdrc.Calibrated(confidence=0.95), points=xs)
+        nom = kdrc.solve(problem, cme, kdrc.Nominal(), points=xs)
+        truth = grid_dp(system, problem, 19.0, 22.0, cells=600, policy=res.policy_fn()).value(xs)
+        robust = res.values[0, 0]
+        assert np.all(robust <= nom.values[0, 0] + 1e-6)
+        covered.append(robust <= truth + 0.005)
+        ratios.append(robust.mean() / truth.mean())
+    assert np.mean(covered) >= 0.9
+    assert np.mean(ratios) > 0.3  # not vacuous (mmd sets give ~0 here)
+    assert res.diagnostics["backup_level"] == pytest.approx(0.2)
+    assert res.diagnostics["construction"].startswith("clopper-pearson")
+
+
+@pytest.fixture(scope="module")
+def small_cme():
+    return _fit(300, 1)
+
+
+def test_cost_values_are_upper_bounds_and_the_set_saves(small_cme, tmp_path):
+    problem = kdrc.CostProblem(
+        horizon=3,
+        actions=[[0.0], [1.0]],
+        stage_cost=kdrc.QuadraticCost((20.5,), ((1.0,),), ((0.1,),)),
+        terminal_cost=kdrc.QuadraticCost((20.5,), ((5.0,),)),
+    )
+    xs = np.linspace(19.5, 21.5, 7)[:, None]
+    res = kdrc.solve(problem, small_cme, kdrc.Calibrated(confidence=0.9), points=xs)
+    nom = kdrc.solve(problem, small_cme, kdrc.Nominal(), points=xs)
+    assert np.all(res.values[0, 0] >= nom.values[0, 0] - 1e-9)
+    assert np.all(res.values[0, 0] > nom.values[0, 0])  # the band adds slack
+    res.save(tmp_path / "r")
+    back = kdrc.load_result(tmp_path / "r")
+    assert back == res and isinstance(back.ambiguity, kdrc.Calibrated)
+    assert back.diagnostics["confidence"] == 0.9
+
+
+def test_reach_avoid_in_two_dimensions():
+    system = kdrc.DoubleIntegrator()
+    data = kdrc.sample_transitions(
+        system,
+        400,
+        lower=[-1.0, -1.0],
+        upper=[1.0, 1.0],
+        seed=2,
+        actions=np.array([[-0.5], [0.0], [0.5]]),
+    )
+    cme = kdrc.ConditionalMeanEmbedding().fit(data)
+    problem = kdrc.ReachAvoidProblem(
+        horizon=3,
+        actions=[[-0.5], [0.0], [0.5]],
+        safe_set=kdrc.Box([-1.0, -1.0], [1.0, 1.0]),
+        target=kdrc.Box([-0.2, -0.2], [0.2, 0.2]),
+    )
+    xs = np.array([[0.3, 0.0], [0.0, 0.0], [-0.5, 0.2]])
+    res = kdrc.solve(problem, cme, kdrc.Calibrated(), points=xs)
+    nom = kdrc.solve(problem, cme, kdrc.Nominal(), points=xs)
+    assert np.all(res.values[0, 0] <= nom.values[0, 0] + 1e-6)
+    assert res.values[0, 0][1] == 1.0  # in the target: 1 whatever the set
+
+
+# --------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("c", [0.0, 1.0, -0.1, 1.5, float("nan")])
+def test_confidence_outside_the_unit_interval(c):
+    with pytest.raises(InputError, match="confidence"):
+        kdrc.Calibrated(confidence=c)
+
+
+@pytest.mark.parametrize("bad", [dict(level=0.0), dict(level=1.2), dict(levels=1)])
+def test_bad_level_or_levels(bad):
+    with pytest.raises(InputError, match="level"):
+        kdrc.Calibrated(**bad)
+
+
+def test_too_few_transitions_for_an_action(small_cme):
+    tr = small_cme.transitions_
+    keep = np.flatnonzero(tr.actions[:, 0] == 0.0)
+    keep = np.concatenate([keep, np.flatnonzero(tr.actions[:, 0] == 1.0)[:2]])
+    cme = kdrc.ConditionalMeanEmbedding(small_cme.kernel_, regularization=1.0).fit(tr.subset(keep))
+    need = min_transitions(backup_level(0.99))
+    with pytest.raises(InputError, match=rf"action \[1.0\] has 2 transition.*at least {need}"):
+        kdrc.solve(_tcl_problem(2), cme, kdrc.Calibrated(confidence=0.99))
+
+
+def _problem_file(tmp_path, ambiguity: str):
+    cme = _fit(200, 3)
+    kdrc.write_transitions_csv(cme.transitions_, tmp_path / "tcl.csv")
+    (tmp_path / "p.toml").write_text(
+        f"""
+[data]
+path = "tcl.csv"
+state = ["x0"]
+action = ["a0"]
+next_state = ["x0_next"]
+[problem]
+type = "safety"
+horizon = 3
+safe_set = {{ lower = [19.0], upper = [22.0] }}
+actions = [[0.0], [1.0]]
+[ambiguity]
+{ambiguity}
+[output]
+grid = {{ lower = [19.5], upper = [21.5], points = [5] }}
+"""
+    )
+    return tmp_path / "p.toml"
+
+
+def test_from_the_cli(tmp_path):
+    path = _problem_file(tmp_path, 'type = "calibrated"\nconfidence = 0.9')
+    out = CliRunner().invoke(app, ["solve", str(path), "--out", str(tmp_path / "o")])
+    assert out.exit_code == 0, out.output
+    back = kdrc.load_result(tmp_path / "o")
+    assert back.ambiguity == kdrc.Calibrated(confidence=0.9)
+    assert 'type = "calibrated"' in (tmp_path / "o" / "problem.toml").read_text()
+
+
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ('type = "calibrated"\nradii = [0.0]', "takes no radii"),
+        ('type = "calibrated"\nconfidence = 1.0', "strictly between 0 and 1"),
+    ],
+)
+def test_bad_problem_files(tmp_path, table, message):
+    path = _problem_file(tmp_path, table)
+    out = CliRunner().invoke(app, ["solve", str(path), "--out", str(tmp_path / "o")])
+    assert out.exit_code != 0
+    assert message in out.output and "Traceback" not in out.output
