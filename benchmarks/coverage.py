@@ -19,13 +19,25 @@ embedding and the true one, ``‖ψ̂(x, a) − ψ(x, a)‖_H``
 kernel and normal noise), at 200 states evenly spaced in S and both actions,
 against that data set's bootstrap ε: how often the true law is in the ball.
 
+The calibrated set (``calibrated``, docs/certificates.md) is measured in the same
+setting: ``--methods nominal,calibrated --confidences 0.8,0.9,0.95,0.99`` adds one row
+per confidence.  Coverage counts a pair as covered when robust <= true + 0.005
+(the issue's tolerance; the column ``strict`` uses 1e-9), and ``robust/true`` is the
+mean over data sets of mean_x robust / mean_x true.  ``--json`` writes the rows,
+``--frontier`` draws the trust–tightness frontier (x: robust/true, y: coverage) from
+one or more such JSON files.  ``--noise t3`` / ``laplace``: a heavy-tailed law with
+the same standard deviation.
+
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
+      .venv/bin/python benchmarks/coverage.py --frontier out.png rows1.json rows2.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy import stats
@@ -36,8 +48,58 @@ from kdrc.ambiguity import AMBIGUITY_SETS
 from kdrc.reference.groundtruth import embedding_error, grid_dp
 
 
+def noise_law(kind: str, sd: float):
+    """The TCL's noise: normal, Student-t (ν = 3) or Laplace, all with standard deviation sd."""
+    if kind == "normal":
+        return stats.norm(0.0, sd)
+    if kind == "t3":
+        return stats.t(3, 0.0, sd / np.sqrt(3.0))
+    if kind == "laplace":
+        return stats.laplace(0.0, sd / np.sqrt(2.0))
+    raise SystemExit(f"unknown --noise {kind!r}; expected normal, t3 or laplace")
+
+
+def frontier(paths: list[str], out: str) -> None:
+    """The trust–tightness frontier from the JSON rows of earlier runs: one point per
+    (method, confidence), x the mean robust/true ratio, y the coverage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    markers = {"nominal": "o", "mmd-ball": "s", "mmd-support": "D", "moment": "^"}
+    for path in paths:
+        doc = json.loads(Path(path).read_text())
+        for row in doc["rows"]:
+            base = row["method"].split(" ")[0].split("@")[0]
+            mk = markers.get(base, "*")
+            ax.scatter(row["ratio"], row["coverage"], marker=mk, s=60 if mk == "*" else 40)
+            ax.annotate(
+                f"{row['method']} ({doc['label']})",
+                (row["ratio"], row["coverage"]),
+                fontsize=6,
+                xytext=(3, 3),
+                textcoords="offset points",
+            )
+    ax.axhline(0.95, color="grey", lw=0.6, ls="--")
+    ax.set_xlabel("tightness: mean robust / true value of the returned policy")
+    ax.set_ylabel("coverage: share of (data set, x) with robust <= true + 0.005")
+    ax.set_xlim(-0.02, 1.08)
+    ax.set_ylim(-0.02, 1.04)
+    ax.set_title("Trust–tightness frontier (TCL, 18 stages)")
+    fig.tight_layout()
+    fig.savefig(out, dpi=130)
+    print(f"wrote {out}")
+
+
 def methods(
-    confidence: float, replicates: int, seed: int, support_grid: int = 0, system=None
+    confidence: float,
+    replicates: int,
+    seed: int,
+    support_grid: int = 0,
+    system=None,
+    confidences: tuple[float, ...] = (),
 ) -> dict[str, object]:
     """The ambiguity sets compared; each MMD one at the bootstrap radius.
 
@@ -48,6 +110,8 @@ def methods(
     is told the true noise law, which a data-driven method is not).
     """
     out: dict[str, object] = {"nominal": kdrc.Nominal()}
+    for c in confidences or (confidence,):
+        out[f"calibrated@{c}"] = kdrc.Calibrated(confidence=c)
     common = dict(radii="auto", confidence=confidence, replicates=replicates, seed=seed)
     out["mmd-ball"] = kdrc.MMDBall(**common)
     if "mmd-support" in AMBIGUITY_SETS:
@@ -69,6 +133,14 @@ def main() -> None:
     p.add_argument("--datasets", type=int, default=20, help="K independent data sets")
     p.add_argument("--samples", type=int, default=1000, help="m transitions per data set")
     p.add_argument("--noise-sd", type=float, default=0.4)
+    p.add_argument("--noise", default="normal", help="normal, t3 or laplace")
+    p.add_argument(
+        "--confidences", default="", help="comma list: one calibrated row per confidence"
+    )
+    p.add_argument("--json", default="", help="write the rows to this JSON file")
+    p.add_argument("--label", default="", help="the rows' label in the frontier plot")
+    p.add_argument("--frontier", default="", help="PNG: draw the frontier from JSON files")
+    p.add_argument("inputs", nargs="*", help="JSON files of earlier runs (with --frontier)")
     p.add_argument("--horizon", type=int, default=18)
     p.add_argument("--confidence", type=float, default=0.95)
     p.add_argument("--replicates", type=int, default=50)
@@ -93,12 +165,16 @@ def main() -> None:
         help="comma list of: nominal, mmd-ball, mmd-support, moment, moment-system",
     )
     args = p.parse_args()
+    if args.frontier:
+        frontier(args.inputs, args.frontier)
+        return
+    confidences = tuple(float(c) for c in args.confidences.split(",") if c)
 
-    system = kdrc.TCL(noise=stats.norm(0.0, args.noise_sd))
+    system = kdrc.TCL(noise=noise_law(args.noise, args.noise_sd))
     problem = kdrc.SafetyProblem(
         horizon=args.horizon, actions=[[0.0], [1.0]], safe_set=kdrc.Box((19.0,), (22.0,))
     )
-    grid = np.linspace(18.0, 23.0, 35)[:, None]
+    grid = np.linspace(19.0, 22.0, 35)[:, None]  # every output point in S
     inside = problem.safe_set.contains(grid)
     xs = grid[inside]
     t0 = time.perf_counter()
@@ -118,10 +194,15 @@ def main() -> None:
             ).fit(data)
             true_err.append(embedding_error(cme, system, probe, problem.action_array))
             chosen = methods(
-                args.confidence, args.replicates, args.seed + k, args.support_grid, system
+                args.confidence,
+                args.replicates,
+                args.seed + k,
+                args.support_grid,
+                system,
+                confidences,
             )
             wanted = args.methods.split(",")
-            chosen = {n: a for n, a in chosen.items() if n.split(" ")[0] in wanted}
+            chosen = {n: a for n, a in chosen.items() if n.split(" ")[0].split("@")[0] in wanted}
             for name, amb in chosen.items():
                 tm = time.perf_counter()
                 res = kdrc.solve(problem, cme, amb, points=grid)
@@ -136,7 +217,8 @@ def main() -> None:
     elapsed = time.perf_counter() - t0
 
     print(
-        f"TCL, noise N(0, {args.noise_sd}²), horizon {args.horizon}, m = {args.samples}, "
+        f"TCL, noise {args.noise} (sd {args.noise_sd}), horizon {args.horizon}, "
+        f"m = {args.samples}, "
         f"K = {args.datasets} data sets, {int(inside.sum())} grid points in S, "
         f"confidence {args.confidence} ({args.replicates} bootstrap replicates); "
         + (f"mmd-support on {args.support_grid} grid points; " if args.support_grid else "")
@@ -159,19 +241,31 @@ def main() -> None:
         )
     print()
     print(
-        "| method | coverage | mean robust value | mean gap to optimum | mean policy loss "
-        "| solve s / data set |"
+        "| method | coverage | strict | mean robust / true | mean robust value "
+        "| mean policy loss | solve s / data set |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
+    out_rows = []
     for name, pairs in rows.items():
         robust = np.concatenate([r for r, _ in pairs])
         truth = np.concatenate([t for _, t in pairs])
         opt = np.tile(optimum, len(pairs))
-        cover = np.mean(robust <= truth + 1e-9)
+        cover = float(np.mean(robust <= truth + 0.005))
+        strict = float(np.mean(robust <= truth + 1e-9))
+        ratio = float(np.mean([r.mean() / t.mean() for r, t in pairs]))
+        loss = float(np.mean(opt - truth))
+        sec = seconds[name] / len(pairs)
         print(
-            f"| {name} | {cover:.3f} | {robust.mean():.3f} | {np.mean(opt - robust):.3f} | "
-            f"{np.mean(opt - truth):.4f} | {seconds[name] / len(pairs):.1f} |"
+            f"| {name} | {cover:.3f} | {strict:.3f} | {ratio:.3f} | {robust.mean():.3f} | "
+            f"{loss:.4f} | {sec:.1f} |"
         )
+        out_rows.append(
+            dict(method=name, coverage=cover, strict=strict, ratio=ratio, loss=loss, seconds=sec)
+        )
+    if args.json:
+        label = args.label or f"{args.noise}, m={args.samples}"
+        doc = dict(label=label, args=vars(args), datasets=args.datasets, rows=out_rows)
+        Path(args.json).write_text(json.dumps(doc, indent=1))
 
 
 if __name__ == "__main__":

@@ -283,3 +283,26 @@ def test_bad_problem_files(tmp_path, table, message):
     out = CliRunner().invoke(app, ["solve", str(path), "--out", str(tmp_path / "o")])
     assert out.exit_code != 0
     assert message in out.output and "Traceback" not in out.output
+
+
+def test_validate_reports_the_share_certified(small_cme):
+    # kdrc validate's check: computed <= exact value of the policy, per point, and the
+    # share; without an exact solver, against the Monte Carlo lower end instead
+    from dataclasses import replace
+
+    from kdrc.validation import plan_validation
+
+    xs = np.linspace(19.2, 21.8, 6)[:, None]
+    res = kdrc.solve(_tcl_problem(3), small_cme, kdrc.Calibrated(), points=xs)
+    report = plan_validation(res, kdrc.TCL(noise=TCL_NOISE), rollouts=50, cells=300).run(seed=1)
+    ok = report.certified(0)
+    np.testing.assert_array_equal(ok, res.values[0, 0] <= report.policy_values[0] + 1e-9)
+    assert report.summary()[0]["certified"] == pytest.approx(ok.mean())
+    assert report.summary()[0]["certified_by"] == "exact"
+    header, rows = report.table()
+    assert header[-1] == "certified" and [r[-1] for r in rows] == ok.astype(int).tolist()
+    mc_only = replace(report, policy_values=None, optimal_values=None)
+    np.testing.assert_array_equal(
+        mc_only.certified(0), res.values[0, 0] <= report.monte_carlo[0].lower + 1e-9
+    )
+    assert mc_only.summary()[0]["certified_by"] == "monte-carlo"

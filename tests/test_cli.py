@@ -280,12 +280,15 @@ def test_validate(solved):
     assert res.exit_code == 0, res.output
     lines = (out / "validation.csv").read_text().splitlines()
     assert lines[0] == (
-        "radius,temp,computed,mc_estimate,mc_lower,mc_upper,policy_value,optimal_value"
+        "radius,temp,computed,mc_estimate,mc_lower,mc_upper,policy_value,optimal_value,certified"
     )
     assert len(lines) == 1 + 3 * 35
     rows = np.array([[float(c) for c in line.split(",")] for line in lines[1:]])
     assert np.all(rows[:, 4] <= rows[:, 3]) and np.all(rows[:, 3] <= rows[:, 5])
     assert np.all(rows[:, 6] <= rows[:, 7] + 1e-9)  # no policy beats the optimum
+    # certified: the computed value at or below the exact value of its policy
+    np.testing.assert_array_equal(rows[:, 8], rows[:, 2] <= rows[:, 6] + 1e-9)
+    assert "v ≤ truth" in res.stdout
     assert (out / "validation.png").is_file()
     assert "validation on tcl" in res.stdout
     load_result(out)  # the result is still complete

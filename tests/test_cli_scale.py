@@ -318,6 +318,7 @@ def test_validate_two_dimensional_result_with_exact_ground_truth(di_result):
         "mc_upper",
         "policy_value",
         "optimal_value",
+        "certified",
     ]
     assert len(rows) == 2 * 20
     v = np.array([[float(c) for c in r] for r in rows])

@@ -30,6 +30,7 @@ from kdrc.core.problems import Box
 from kdrc.reference.groundtruth import MonteCarloResult, grid_dp, grid_dp_nd, monte_carlo
 
 __all__ = [
+    "CERTIFIED_TOL",
     "DEFAULT_CELLS",
     "MC_BUDGET_SECONDS",
     "POLICY_BLOCK_BYTES",
@@ -49,6 +50,8 @@ MC_BUDGET_SECONDS = 30.0
 #: Measured cost of one policy evaluation per state and data point (2-core machine, one
 #: BLAS thread, MMD ball): about 32 ns × m per state.
 POLICY_SECONDS_PER_STATE_WIDTH = 3.2e-8
+#: Slack of :meth:`Validation.certified` (the exact grid DP's own rounding is far below).
+CERTIFIED_TOL = 1e-9
 #: Default cells of the exact grid DP per state dimension.
 DEFAULT_CELLS = {1: 2000, 2: 150}
 
@@ -219,8 +222,35 @@ class Validation:
     monte_carlo_seconds: float
     exact_seconds: float
 
+    def certified(self, radius_index: int) -> np.ndarray:
+        """Per point, whether the computed value is on the safe side of the truth.
+
+        Safety and reach-avoid: the computed value lies at or below the exact value of
+        the radius's policy (to :data:`CERTIFIED_TOL`); cost: at or above it.  Without
+        an exact solver, against the Monte Carlo interval instead: at or below its
+        lower end (cost: at or above its upper end), which a value can only pass when
+        the rollouts confirm it.
+
+        Returns
+        -------
+        (G,) bool array
+        """
+        c = self.computed[radius_index]
+        if self.policy_values is not None:
+            truth = self.policy_values[radius_index]
+        else:
+            mc = self.monte_carlo[radius_index]
+            truth = mc.lower if self.problem.maximize else mc.upper
+        if self.problem.maximize:
+            return c <= truth + CERTIFIED_TOL
+        return c >= truth - CERTIFIED_TOL
+
     def table(self) -> tuple[list[str], list[list]]:
-        """Header and rows of ``validation.csv``: one row per radius and point."""
+        """Header and rows of ``validation.csv``: one row per radius and point.
+
+        ``certified`` is 1 where the computed value is on the safe side of the truth
+        (:meth:`certified`), else 0.
+        """
         header = [
             "radius",
             *self.state_names,
@@ -230,11 +260,13 @@ class Validation:
             "mc_upper",
             "policy_value",
             "optimal_value",
+            "certified",
         ]
         ev, opt = self.policy_values, self.optimal_values
         rows = []
         for i, r in enumerate(self.radii):
             mc = self.monte_carlo[i]
+            ok = self.certified(i)
             for g in range(self.points.shape[0]):
                 rows.append(
                     [
@@ -246,6 +278,7 @@ class Validation:
                         mc.upper[g],
                         ev[i, g] if ev is not None else None,
                         opt[g] if opt is not None else None,
+                        int(ok[g]),
                     ]
                 )
         return header, rows
@@ -274,7 +307,9 @@ class Validation:
             fraction of points whose Monte Carlo confidence interval covers the computed
             value; ``exact_mc_error``: mean |exact value of the policy − Monte Carlo|;
             ``gap``: mean gap of the policy to the optimum (>= 0).  The last two are None
-            without an exact solver.
+            without an exact solver.  ``certified``: the share of points whose computed
+            value is on the safe side of the truth (:meth:`certified`), and
+            ``certified_by``: ``"exact"`` or ``"monte-carlo"``.
         """
         sign = 1.0 if self.problem.maximize else -1.0  # the gap is >= 0
         ev, opt = self.policy_values, self.optimal_values
@@ -290,6 +325,8 @@ class Validation:
                         float(np.mean(np.abs(ev[i] - mc.estimate))) if ev is not None else None
                     ),
                     "gap": float(sign * np.mean(opt - ev[i])) if ev is not None else None,
+                    "certified": float(np.mean(self.certified(i))),
+                    "certified_by": "exact" if ev is not None else "monte-carlo",
                 }
             )
         return out

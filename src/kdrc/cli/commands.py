@@ -165,7 +165,15 @@ def _validation_table(report, title: str) -> Any:
     from rich.table import Table
 
     t = Table(title=title)
-    for col in ("ε", "|v − MC|", "CI covers v", "|exact − MC|", "gap to optimum"):
+    side = "≥" if not report.problem.maximize else "≤"
+    for col in (
+        "ε",
+        "|v − MC|",
+        "CI covers v",
+        "|exact − MC|",
+        "gap to optimum",
+        f"v {side} truth",
+    ):
         t.add_column(col, justify="right")
     for s in report.summary():
         exact = s["exact_mc_error"] is not None
@@ -175,6 +183,7 @@ def _validation_table(report, title: str) -> Any:
             f"{s['coverage']:.0%}",
             f"{s['exact_mc_error']:.4f}" if exact else "",
             f"{s['gap']:.4f}" if exact else "",
+            f"{s['certified']:.0%}" + ("" if exact else " (MC)"),
         )
     return t
 

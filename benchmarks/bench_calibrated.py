@@ -1,0 +1,85 @@
+"""Speed of the calibrated DP at paper size against the nominal DP, in the same run.
+
+Workload: the ``defaults`` method of ``kdrc reproduce tcl`` (TCL, m = 7000 transitions,
+2 actions, 18 stages, 35 output points, the library-default embedding: product kernel,
+delta action kernel, bandwidth and λ by LOO), parsed and built through the library's
+normal path (:func:`_tcl_workload.tcl_workload`), its ``[ambiguity]`` replaced by
+``nominal`` and by ``calibrated`` (confidence 0.95).  The embedding is fitted once
+(timed apart); each DP is run ``--repeats`` times, alternating, and the median is
+reported.  The first calibrated solve also fills the process's Clopper–Pearson table
+(:class:`kdrc.solvers.band.CPTable`); its time is printed separately ("first") and
+the ratio is given both with and without it.  Peak memory of each solve is traced
+with ``tracemalloc`` (numpy allocations included).
+
+Run:  .venv/bin/python benchmarks/bench_calibrated.py [--samples 7000] [--threads 1]
+      [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+from threadpoolctl import threadpool_limits
+
+import kdrc
+from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a script
+from kdrc.control.dp import solve
+
+
+def _timed(problem, cme, amb, points):
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    res = solve(problem, cme, amb, points=points)
+    sec = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return res, sec, peak
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, default=7000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--confidence", type=float, default=0.95)
+    args = p.parse_args()
+    with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
+        problem, _, points, cme, fit_s = tcl_workload(
+            args.samples, args.seed, "defaults", Path(tmp)
+        )
+        cal = kdrc.Calibrated(confidence=args.confidence)
+        _, first, _ = _timed(problem, cme, cal, points)
+        times: dict[str, list[float]] = {"nominal": [], "calibrated": []}
+        peaks: dict[str, int] = {}
+        for _ in range(args.repeats):
+            for name, amb in (("nominal", kdrc.Nominal()), ("calibrated", cal)):
+                res, sec, peak = _timed(problem, cme, amb, points)
+                times[name].append(sec)
+                peaks[name] = max(peaks.get(name, 0), peak)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    print(
+        f"TCL m = {cme.transitions_.m}, {problem.action_array.shape[0]} actions, "
+        f"{problem.horizon} stages, {points.shape[0]} points, {args.threads} thread(s); "
+        f"fit {fit_s:.2f} s; n_eff median {res.diagnostics['n_eff']['median']:.0f}"
+    )
+    for name in times:
+        print(
+            f"{name:>10}: median {med[name]:.2f} s over {args.repeats} "
+            f"({', '.join(f'{t:.2f}' for t in times[name])}); peak {peaks[name] / 2**20:.0f} MiB"
+        )
+    print(f"calibrated, first solve (fills the CP table): {first:.2f} s")
+    print(
+        f"ratio calibrated / nominal: {med['calibrated'] / med['nominal']:.2f} "
+        f"(first solve: {first / med['nominal']:.2f}); "
+        f"memory ratio {peaks['calibrated'] / peaks['nominal']:.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
