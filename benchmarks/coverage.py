@@ -214,6 +214,14 @@ def main() -> None:
                 rows.setdefault(name, []).append((robust, truth))
                 if res.calibration is not None and not radii[k:]:
                     radii.append(res.radii[0])
+            done = summarise(rows, seconds, optimum, args)
+            print(
+                f"data set {k + 1}/{args.datasets}: "
+                + "; ".join(
+                    f"{r['method']} cov {r['coverage']:.3f} ratio {r['ratio']:.3f}" for r in done
+                ),
+                flush=True,
+            )
     elapsed = time.perf_counter() - t0
 
     print(
@@ -245,27 +253,38 @@ def main() -> None:
         "| mean policy loss | solve s / data set |"
     )
     print("|---|---|---|---|---|---|---|")
+    for row in summarise(rows, seconds, optimum, args):
+        print(
+            f"| {row['method']} | {row['coverage']:.3f} | {row['strict']:.3f} | "
+            f"{row['ratio']:.3f} | {row['value']:.3f} | {row['loss']:.4f} | "
+            f"{row['seconds']:.1f} |"
+        )
+
+
+def summarise(rows, seconds, optimum, args) -> list[dict]:
+    """The table's rows (and, with ``--json``, the file: rewritten after every data set)."""
     out_rows = []
     for name, pairs in rows.items():
         robust = np.concatenate([r for r, _ in pairs])
         truth = np.concatenate([t for _, t in pairs])
         opt = np.tile(optimum, len(pairs))
-        cover = float(np.mean(robust <= truth + 0.005))
-        strict = float(np.mean(robust <= truth + 1e-9))
-        ratio = float(np.mean([r.mean() / t.mean() for r, t in pairs]))
-        loss = float(np.mean(opt - truth))
-        sec = seconds[name] / len(pairs)
-        print(
-            f"| {name} | {cover:.3f} | {strict:.3f} | {ratio:.3f} | {robust.mean():.3f} | "
-            f"{loss:.4f} | {sec:.1f} |"
-        )
         out_rows.append(
-            dict(method=name, coverage=cover, strict=strict, ratio=ratio, loss=loss, seconds=sec)
+            dict(
+                method=name,
+                datasets=len(pairs),
+                coverage=float(np.mean(robust <= truth + 0.005)),
+                strict=float(np.mean(robust <= truth + 1e-9)),
+                ratio=float(np.mean([r.mean() / t.mean() for r, t in pairs])),
+                value=float(robust.mean()),
+                loss=float(np.mean(opt - truth)),
+                seconds=seconds[name] / len(pairs),
+            )
         )
     if args.json:
         label = args.label or f"{args.noise}, m={args.samples}"
-        doc = dict(label=label, args=vars(args), datasets=args.datasets, rows=out_rows)
+        doc = dict(label=label, args=vars(args), rows=out_rows)
         Path(args.json).write_text(json.dumps(doc, indent=1))
+    return out_rows
 
 
 if __name__ == "__main__":

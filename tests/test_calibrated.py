@@ -306,3 +306,28 @@ def test_validate_reports_the_share_certified(small_cme):
         mc_only.certified(0), res.values[0, 0] <= report.monte_carlo[0].lower + 1e-9
     )
     assert mc_only.summary()[0]["certified_by"] == "monte-carlo"
+
+
+def test_calibrate_level_by_simulation_on_the_fitted_model():
+    # 2 synthetic data sets of m = 150, 3 stages, 2 candidate levels: the record is
+    # consistent (coverage per candidate in [0, 1], the chosen level the largest that
+    # covers, or the smallest), a wider band (smaller level) is never looser, and the
+    # chosen spec solves.  What the level achieves on the true system is the benchmark's.
+    from kdrc.control.calibrate import calibrate_level
+
+    cme = _fit(150, 7)
+    problem = _tcl_problem(3)
+    xs = np.linspace(19.2, 21.8, 5)[:, None]
+    cal = calibrate_level(
+        problem, cme, 0.9, points=xs, replicates=2, candidates=(0.05, 0.5), seed=3
+    )
+    assert cal.candidates == (0.05, 0.5) and len(cal.coverage) == 2
+    assert all(0.0 <= c <= 1.0 for c in cal.coverage)
+    assert cal.ratio[0] <= cal.ratio[1] + 1e-12
+    covering = [a for a, c in zip(cal.candidates, cal.coverage, strict=True) if c >= 0.9]
+    assert cal.level == (max(covering) if covering else 0.05)
+    assert cal.spec.level == cal.level and "simulation" in cal.spec.calibration
+    res = kdrc.solve(problem, cme, cal.spec, points=xs)
+    assert "simulation" in res.diagnostics["level_rule"]
+    with pytest.raises(InputError, match="candidates"):
+        calibrate_level(problem, cme, 0.9, candidates=(0.0,))

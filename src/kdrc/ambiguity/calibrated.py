@@ -93,11 +93,15 @@ class Calibrated:
     levels : int
         Most value thresholds per backup (>= 2); values between them are rounded to
         the conservative side.
+    calibration : str, optional
+        How ``level`` was chosen, in words (written by
+        :func:`kdrc.control.calibrate.calibrate_level`; recorded in the result).
     """
 
     confidence: float = 0.95
     level: float | None = None
     levels: int = 64
+    calibration: str | None = None
     name: str = field(default="calibrated", init=False)
 
     #: Problem-file message for ``radii`` given with this set (see AmbiguityConfig).
@@ -224,7 +228,11 @@ class _BoundCalibrated(Bound):
             "construction": CONSTRUCTION,
             "confidence": float(self.spec.confidence),
             "backup_level": self.alpha,
-            "level_rule": "given" if self.spec.level is not None else "min(0.5, 4(1-confidence))",
+            "level_rule": (
+                "min(0.5, 4(1-confidence))"
+                if self.spec.level is None
+                else (self.spec.calibration or "given")
+            ),
             "levels": self.levels,
             "guarantee": "measured coverage (benchmarks/coverage.py), not a theorem; "
             "see docs/certificates.md",
