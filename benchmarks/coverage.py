@@ -192,7 +192,8 @@ def main() -> None:
             cme = kdrc.ConditionalMeanEmbedding(
                 kdrc.StateActionKernel(kdrc.Gaussian(args.output_gamma), kdrc.Delta())
             ).fit(data)
-            true_err.append(embedding_error(cme, system, probe, problem.action_array))
+            if args.noise == "normal":  # the closed form needs normal noise
+                true_err.append(embedding_error(cme, system, probe, problem.action_array))
             chosen = methods(
                 args.confidence,
                 args.replicates,
@@ -238,7 +239,7 @@ def main() -> None:
         )
         + f"{elapsed:.0f} s"
     )
-    if radii:
+    if radii and true_err:
         eps = np.asarray(radii)[:, None, None]
         err = np.stack(true_err)  # (K, 200, 2)
         print(
