@@ -48,17 +48,24 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--confidence", type=float, default=0.95)
+    p.add_argument(
+        "--levels", default="64", help="comma list of Calibrated.levels, each timed (default 64)"
+    )
     args = p.parse_args()
     with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
         problem, _, points, cme, fit_s = tcl_workload(
             args.samples, args.seed, "defaults", Path(tmp)
         )
-        cal = kdrc.Calibrated(confidence=args.confidence)
-        _, first, _ = _timed(problem, cme, cal, points)
-        times: dict[str, list[float]] = {"nominal": [], "calibrated": []}
+        levels = [int(x) for x in args.levels.split(",")]
+        sets = {"nominal": kdrc.Nominal()}
+        for L in levels:
+            sets[f"calibrated (levels={L})"] = kdrc.Calibrated(confidence=args.confidence, levels=L)
+        first_name = f"calibrated (levels={levels[0]})"
+        _, first, _ = _timed(problem, cme, sets[first_name], points)
+        times: dict[str, list[float]] = {name: [] for name in sets}
         peaks: dict[str, int] = {}
         for _ in range(args.repeats):
-            for name, amb in (("nominal", kdrc.Nominal()), ("calibrated", cal)):
+            for name, amb in sets.items():
                 res, sec, peak = _timed(problem, cme, amb, points)
                 times[name].append(sec)
                 peaks[name] = max(peaks.get(name, 0), peak)
@@ -73,12 +80,13 @@ def main() -> None:
             f"{name:>10}: median {med[name]:.2f} s over {args.repeats} "
             f"({', '.join(f'{t:.2f}' for t in times[name])}); peak {peaks[name] / 2**20:.0f} MiB"
         )
-    print(f"calibrated, first solve (fills the CP table): {first:.2f} s")
-    print(
-        f"ratio calibrated / nominal: {med['calibrated'] / med['nominal']:.2f} "
-        f"(first solve: {first / med['nominal']:.2f}); "
-        f"memory ratio {peaks['calibrated'] / peaks['nominal']:.2f}"
-    )
+    print(f"{first_name}, first solve (fills the CP table): {first:.2f} s")
+    for name in list(sets)[1:]:
+        print(
+            f"ratio {name} / nominal: {med[name] / med['nominal']:.2f}; "
+            f"memory ratio {peaks[name] / peaks['nominal']:.2f}"
+        )
+    print(f"first solve / nominal: {first / med['nominal']:.2f}")
 
 
 if __name__ == "__main__":

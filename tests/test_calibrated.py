@@ -145,7 +145,8 @@ def _fit(m, seed):
 def test_reduced_coverage_on_the_tcl():
     # K = 4 data sets of m = 600, 6 stages, 15 points in S.  The benchmark measures
     # coverage 1.000 at m = 1000–7000 with 18 stages; at this size the band is wider
-    # (n_eff ~ 40), so >= 0.9 of the (data set, point) pairs must hold with a margin.
+    # (n_eff ~ 40), so >= 0.9 of the (data set, point) pairs must hold with a margin;
+    # the nominal value covers only 0.33 of them here, so an optimistic set fails.
     # Robust <= nominal at every point (the set contains the weighted law, up to the
     # signed weights' rounding: 1e-6).  A broken band (e.g. dropping the zero-success
     # term, or the wrong side for a level) fails the first or the last assertion.
@@ -331,3 +332,22 @@ def test_calibrate_level_by_simulation_on_the_fitted_model():
     assert "simulation" in res.diagnostics["level_rule"]
     with pytest.raises(InputError, match="candidates"):
         calibrate_level(problem, cme, 0.9, candidates=(0.0,))
+
+
+def test_sweep_and_validate_from_the_cli(tmp_path):
+    path = _problem_file(tmp_path, 'type = "calibrated"\nconfidence = 0.9')
+    runner = CliRunner()
+    out = runner.invoke(
+        app, ["sweep", str(path), "--out", str(tmp_path / "s"), "--regularization", "0.1,1"]
+    )
+    assert out.exit_code == 0, out.output
+    assert (tmp_path / "s" / "sweep.csv").read_text().count("\n") == 3  # header + 2 rows
+    out = runner.invoke(app, ["solve", str(path), "--out", str(tmp_path / "o")])
+    assert out.exit_code == 0, out.output
+    out = runner.invoke(
+        app,
+        ["validate", str(tmp_path / "o"), "--system", "tcl", "--rollouts", "30", "--cells", "300"],
+    )
+    assert out.exit_code == 0, out.output
+    header = (tmp_path / "o" / "validation.csv").read_text().splitlines()[0]
+    assert header.endswith(",certified")
