@@ -30,6 +30,7 @@ the same standard deviation.
 
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
       .venv/bin/python benchmarks/coverage.py --frontier out.png rows1.json rows2.json
+      .venv/bin/python benchmarks/coverage.py --merge all.json part1.json part2.json
 """
 
 from __future__ import annotations
@@ -61,36 +62,90 @@ def noise_law(kind: str, sd: float):
 
 def frontier(paths: list[str], out: str) -> None:
     """The trust–tightness frontier from the JSON rows of earlier runs: one point per
-    (method, confidence), x the mean robust/true ratio, y the coverage."""
+    (method, confidence), x the mean robust/true ratio, y the coverage; colour: the
+    run's setting, marker: the method, the calibrated points labelled by confidence.
+    The right panel zooms on coverage near 1, where the robust sets sit."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.6))
-    markers = {"nominal": "o", "mmd-ball": "s", "mmd-support": "D", "moment": "^"}
-    for path in paths:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), gridspec_kw={"width_ratios": [1, 1.3]})
+    markers = {
+        "nominal": "o",
+        "mmd-ball": "s",
+        "mmd-support": "D",
+        "moment": "^",
+        "calibrated": "*",
+    }
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    seen: set[str] = set()
+    for n, path in enumerate(paths):
         doc = json.loads(Path(path).read_text())
-        for row in doc["rows"]:
+        colour = colours[n % len(colours)]
+        for ax in axes:
+            ax.plot([], [], color=colour, lw=6, label=doc["label"]) if ax is axes[0] else None
+        for i, row in enumerate(doc["rows"]):
             base = row["method"].split(" ")[0].split("@")[0]
-            mk = markers.get(base, "*")
-            ax.scatter(row["ratio"], row["coverage"], marker=mk, s=60 if mk == "*" else 40)
-            ax.annotate(
-                f"{row['method']} ({doc['label']})",
-                (row["ratio"], row["coverage"]),
-                fontsize=6,
-                xytext=(3, 3),
-                textcoords="offset points",
-            )
-    ax.axhline(0.95, color="grey", lw=0.6, ls="--")
-    ax.set_xlabel("tightness: mean robust / true value of the returned policy")
-    ax.set_ylabel("coverage: share of (data set, x) with robust <= true + 0.005")
-    ax.set_xlim(-0.02, 1.08)
-    ax.set_ylim(-0.02, 1.04)
-    ax.set_title("Trust–tightness frontier (TCL, 18 stages)")
+            mk = markers.get(base, "x")
+            for ax in axes:
+                ax.scatter(
+                    row["ratio"],
+                    row["coverage"],
+                    marker=mk,
+                    color=colour,
+                    s=90 if mk == "*" else 40,
+                    zorder=3,
+                )
+            if base == "calibrated":
+                axes[1].annotate(
+                    row["method"].split("@")[1],
+                    (row["ratio"], row["coverage"]),
+                    fontsize=7,
+                    xytext=(4, -9 if i % 2 else 4),
+                    textcoords="offset points",
+                    color=colour,
+                )
+            seen.add(base)
+    for base in sorted(seen):
+        axes[1].scatter([], [], marker=markers.get(base, "x"), color="k", label=base)
+    for ax in axes:
+        ax.axhline(0.95, color="grey", lw=0.6, ls="--")
+        ax.set_xlabel("tightness: mean robust / true value of the returned policy")
+        ax.set_xlim(-0.02, 1.08)
+    axes[0].set_ylim(-0.02, 1.04)
+    axes[0].set_ylabel("coverage: share of (data set, x) with robust <= true + 0.005")
+    axes[0].set_title("all methods")
+    axes[1].set_ylim(0.94, 1.004)
+    axes[1].set_title("zoom: coverage >= 0.94 (labels: confidence)")
+    axes[0].legend(fontsize=7, loc="lower left", title="setting (colour)", title_fontsize=7)
+    axes[1].legend(fontsize=7, loc="lower left", title="method (marker)", title_fontsize=7)
+    fig.suptitle("Trust–tightness frontier, TCL, 18 stages")
     fig.tight_layout()
     fig.savefig(out, dpi=130)
     print(f"wrote {out}")
+
+
+def merge(paths: list[str], out: str, label: str) -> None:
+    """One JSON from runs of the same setting on disjoint data sets (``--seed``): every
+    figure is a mean over data sets (or over pairs, the same number per data set), so
+    the merged row is the mean weighted by each run's data sets."""
+    docs = [json.loads(Path(p).read_text()) for p in paths]
+    merged = []
+    for row in docs[0]["rows"]:
+        parts = [r for d in docs for r in d["rows"] if r["method"] == row["method"]]
+        k = np.array([r["datasets"] for r in parts], dtype=float)
+        new = {"method": row["method"], "datasets": int(k.sum())}
+        for key in ("coverage", "strict", "ratio", "value", "loss", "seconds"):
+            new[key] = float(np.dot(k, [r[key] for r in parts]) / k.sum())
+        merged.append(new)
+    doc = dict(label=label or docs[0]["label"], merged=paths, rows=merged)
+    Path(out).write_text(json.dumps(doc, indent=1))
+    for r in merged:
+        print(
+            f"| {r['method']} | {r['datasets']} | {r['coverage']:.3f} | {r['strict']:.3f} | "
+            f"{r['ratio']:.3f} | {r['value']:.3f} | {r['loss']:.4f} | {r['seconds']:.1f} |"
+        )
 
 
 def methods(
@@ -140,7 +195,10 @@ def main() -> None:
     p.add_argument("--json", default="", help="write the rows to this JSON file")
     p.add_argument("--label", default="", help="the rows' label in the frontier plot")
     p.add_argument("--frontier", default="", help="PNG: draw the frontier from JSON files")
-    p.add_argument("inputs", nargs="*", help="JSON files of earlier runs (with --frontier)")
+    p.add_argument("--merge", default="", help="JSON: merge the input runs (disjoint seeds)")
+    p.add_argument(
+        "inputs", nargs="*", help="JSON files of earlier runs (with --frontier or --merge)"
+    )
     p.add_argument("--horizon", type=int, default=18)
     p.add_argument("--confidence", type=float, default=0.95)
     p.add_argument("--replicates", type=int, default=50)
@@ -167,6 +225,9 @@ def main() -> None:
     args = p.parse_args()
     if args.frontier:
         frontier(args.inputs, args.frontier)
+        return
+    if args.merge:
+        merge(args.inputs, args.merge, args.label)
         return
     confidences = tuple(float(c) for c in args.confidences.split(",") if c)
 
