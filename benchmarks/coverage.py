@@ -46,7 +46,7 @@ from threadpoolctl import threadpool_limits
 
 import kdrc
 from kdrc.ambiguity import AMBIGUITY_SETS
-from kdrc.reference.groundtruth import embedding_error, grid_dp
+from kdrc.reference.groundtruth import embedding_error, grid_dp, grid_dp_nd
 
 
 def noise_law(kind: str, sd: float):
@@ -190,6 +190,12 @@ def main() -> None:
     p.add_argument("--noise-sd", type=float, default=0.4)
     p.add_argument("--noise", default="normal", help="normal, t3 or laplace")
     p.add_argument(
+        "--system",
+        default="tcl",
+        help="tcl, or double-integrator (2-D, S = [-1, 1]², 35 points in S, exact grid DP "
+        "on min(cells, 150)² cells; the TCL-only options are ignored)",
+    )
+    p.add_argument(
         "--confidences", default="", help="comma list: one calibrated row per confidence"
     )
     p.add_argument("--json", default="", help="write the rows to this JSON file")
@@ -231,16 +237,41 @@ def main() -> None:
         return
     confidences = tuple(float(c) for c in args.confidences.split(",") if c)
 
-    system = kdrc.TCL(noise=noise_law(args.noise, args.noise_sd))
+    if args.system == "tcl":
+        system = kdrc.TCL(noise=noise_law(args.noise, args.noise_sd))
+        lo, hi = np.array([19.0]), np.array([22.0])
+        grid = np.linspace(19.0, 22.0, 35)[:, None]  # every output point in S
+
+        def exact(policy=None):
+            return grid_dp(system, problem, 19.0, 22.0, cells=args.cells, policy=policy)
+
+        def embedding(data):
+            kernel = kdrc.StateActionKernel(kdrc.Gaussian(args.output_gamma), kdrc.Delta())
+            return kdrc.ConditionalMeanEmbedding(kernel).fit(data)
+
+    elif args.system == "double-integrator":
+        system = kdrc.DoubleIntegrator()
+        lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+        g = np.meshgrid(np.linspace(-0.9, 0.9, 7), np.linspace(-0.9, 0.9, 5), indexing="ij")
+        grid = np.column_stack([c.ravel() for c in g])  # 35 points in S
+        cells = min(args.cells, 150)
+
+        def exact(policy=None):
+            return grid_dp_nd(system, problem, lo, hi, cells=(cells, cells), policy=policy)
+
+        def embedding(data):
+            return kdrc.ConditionalMeanEmbedding().fit(data)
+
+    else:
+        raise SystemExit(f"unknown --system {args.system!r}")
     problem = kdrc.SafetyProblem(
-        horizon=args.horizon, actions=[[0.0], [1.0]], safe_set=kdrc.Box((19.0,), (22.0,))
+        horizon=args.horizon, actions=system.actions, safe_set=kdrc.Box(tuple(lo), tuple(hi))
     )
-    grid = np.linspace(19.0, 22.0, 35)[:, None]  # every output point in S
     inside = problem.safe_set.contains(grid)
     xs = grid[inside]
     t0 = time.perf_counter()
     with threadpool_limits(args.threads):
-        optimum = grid_dp(system, problem, 19.0, 22.0, cells=args.cells).value(xs)
+        optimum = exact().value(xs)
         rows: dict[str, list] = {}
         seconds: dict[str, float] = {}
         radii = []
@@ -248,12 +279,10 @@ def main() -> None:
         probe = np.linspace(19.0, 22.0, 200)[:, None]
         for k in range(args.datasets):
             data = kdrc.sample_transitions(
-                system, args.samples, lower=[19], upper=[22], seed=args.seed + 1000 + k
+                system, args.samples, lower=lo, upper=hi, seed=args.seed + 1000 + k
             )
-            cme = kdrc.ConditionalMeanEmbedding(
-                kdrc.StateActionKernel(kdrc.Gaussian(args.output_gamma), kdrc.Delta())
-            ).fit(data)
-            if args.noise == "normal":  # the closed form needs normal noise
+            cme = embedding(data)
+            if args.noise == "normal" and args.system == "tcl":  # the closed form: normal noise
                 true_err.append(embedding_error(cme, system, probe, problem.action_array))
             chosen = methods(
                 args.confidence,
@@ -270,9 +299,7 @@ def main() -> None:
                 res = kdrc.solve(problem, cme, amb, points=grid)
                 seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - tm
                 robust = res.values[0, 0][inside]
-                truth = grid_dp(
-                    system, problem, 19.0, 22.0, cells=args.cells, policy=res.policy_fn()
-                ).value(xs)
+                truth = exact(res.policy_fn()).value(xs)
                 rows.setdefault(name, []).append((robust, truth))
                 if res.calibration is not None and not radii[k:]:
                     radii.append(res.radii[0])
@@ -287,7 +314,7 @@ def main() -> None:
     elapsed = time.perf_counter() - t0
 
     print(
-        f"TCL, noise {args.noise} (sd {args.noise_sd}), horizon {args.horizon}, "
+        f"{args.system}, noise {args.noise} (sd {args.noise_sd}), horizon {args.horizon}, "
         f"m = {args.samples}, "
         f"K = {args.datasets} data sets, {int(inside.sum())} grid points in S, "
         f"confidence {args.confidence} ({args.replicates} bootstrap replicates); "
