@@ -351,3 +351,30 @@ def test_sweep_and_validate_from_the_cli(tmp_path):
     assert out.exit_code == 0, out.output
     header = (tmp_path / "o" / "validation.csv").read_text().splitlines()[0]
     assert header.endswith(",certified")
+
+
+@pytest.mark.parametrize(
+    "cme",
+    [
+        # the paper's settings: a sum kernel, weights not normalised (they sum to < 1:
+        # the missing mass goes to the lower bound, so the value stays below nominal)
+        lambda: kdrc.ConditionalMeanEmbedding(
+            kdrc.StateActionKernel(kdrc.Gaussian(100.0), kdrc.CubicSpline(), combine="sum"),
+            regularization=200.0,
+            bandwidth="fixed",
+            normalize=False,
+        ),
+        lambda: kdrc.ConditionalMeanEmbedding(approximation=kdrc.Nystrom(rank=100)),
+        lambda: kdrc.ConditionalMeanEmbedding(factorization="dense"),
+    ],
+    ids=["paper-sum-unnormalised", "nystrom", "dense"],
+)
+def test_never_above_nominal_on_every_embedding_path(cme):
+    data = kdrc.sample_transitions(kdrc.TCL(), 300, lower=[19], upper=[22], seed=3)
+    fitted = cme().fit(data)
+    xs = np.linspace(19.2, 21.8, 5)[:, None]
+    problem = _tcl_problem(4)
+    res = kdrc.solve(problem, fitted, kdrc.Calibrated(), points=xs)
+    nom = kdrc.solve(problem, fitted, kdrc.Nominal(), points=xs)
+    assert np.all(res.values[0, 0] <= nom.values[0, 0] + 1e-6)
+    assert res.values[0, 0].max() > 0.05  # and not vacuous

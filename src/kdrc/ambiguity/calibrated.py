@@ -20,9 +20,10 @@ upper Clopper–Pearson band around it (:mod:`kdrc.solvers.band`), with
 
 The estimated CDF at the thresholds is ``Σ_i β_i 1[v_i < t_j]`` with the signed,
 normalised weights (one embedding solve for all thresholds), clipped to [0, 1]
-and made nondecreasing.  Values are rounded down to at most ``levels`` thresholds
-(every distinct value when there are fewer; else quantiles of the values), which
-only lowers the bound.
+and made nondecreasing; unnormalised weights that sum to less than one
+(``normalize=False``) put the missing mass at the lower bound.  Values are rounded
+down to at most ``levels`` thresholds (every distinct value when there are fewer;
+else quantiles of the values), which only lowers the bound.
 
 What is guaranteed, and what is not: see ``docs/certificates.md``.  In short, the
 coverage of the true value of the returned policy is *measured* (on systems with a
@@ -214,9 +215,16 @@ class _BoundCalibrated(Bound):
         cols[:, :-1] = u[:, None] < t[None, :]
         cols[:, -1] = 1.0
         E = self.cme.expect(cols, gram=gram, actions=actions)  # (n, M, L + 1)
+        # Weights that sum to less than one (normalize=False: ridge shrinkage) leave mass
+        # unaccounted for; it is put at the lower bound (the conservative side), so the
+        # robust value stays below the nominal one.  A sum above one is normalised.
         total = E[..., -1:]
         with np.errstate(divide="ignore", invalid="ignore"):
-            F = np.where(total > 0, E[..., :-1] / np.where(total > 0, total, 1.0), 1.0)
+            F = np.where(
+                total >= 1.0,
+                E[..., :-1] / np.where(total >= 1.0, total, 1.0),
+                E[..., :-1] + (1.0 - total),
+            )
         F = monotone_cdf(F)
         U = cp_table(self.alpha).lookup(self.n_eff(gram, actions), F)
         lower = band_lower(t, U)
