@@ -364,7 +364,9 @@ grid = {{ lower = [-40.0, -40.0, -0.3, -0.3], upper = [40.0, 40.0, 0.3, 0.3], po
     res = ok(run("validate", tmp_path / "r", "--system", "cwh", "--rollouts", 20))
     header, rows = read_csv(tmp_path / "r" / "validation.csv")
     assert header[1:5] == ["x", "y", "vx", "vy"] and len(rows) == 16
-    assert all(r[-2] == "" and r[-1] == "" for r in rows)  # no exact ground truth in 4-D
+    assert all(r[-3] == "" and r[-2] == "" for r in rows)  # no exact ground truth in 4-D
+    # certified against the Monte Carlo lower end instead
+    assert all(r[-1] == str(int(float(r[5]) <= float(r[7]) + 1e-9)) for r in rows)
     assert "none for 4-D" in json.loads((tmp_path / "r" / "validation.json").read_text())["exact"]
     assert "Monte Carlo only" in res.stderr
     assert (tmp_path / "r" / "validation.png").is_file()
