@@ -19,13 +19,26 @@ embedding and the true one, ``‖ψ̂(x, a) − ψ(x, a)‖_H``
 kernel and normal noise), at 200 states evenly spaced in S and both actions,
 against that data set's bootstrap ε: how often the true law is in the ball.
 
+The calibrated set (``calibrated``, docs/certificates.md) is measured in the same
+setting: ``--methods nominal,calibrated --confidences 0.8,0.9,0.95,0.99`` adds one row
+per confidence.  Coverage counts a pair as covered when robust <= true + 0.005
+(the issue's tolerance; the column ``strict`` uses 1e-9), and ``robust/true`` is the
+mean over data sets of mean_x robust / mean_x true.  ``--json`` writes the rows,
+``--frontier`` draws the trust–tightness frontier (x: robust/true, y: coverage) from
+one or more such JSON files.  ``--noise t3`` / ``laplace``: a heavy-tailed law with
+the same standard deviation.
+
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
+      .venv/bin/python benchmarks/coverage.py --frontier out.png rows1.json rows2.json
+      .venv/bin/python benchmarks/coverage.py --merge all.json part1.json part2.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy import stats
@@ -33,11 +46,115 @@ from threadpoolctl import threadpool_limits
 
 import kdrc
 from kdrc.ambiguity import AMBIGUITY_SETS
-from kdrc.reference.groundtruth import embedding_error, grid_dp
+from kdrc.reference.groundtruth import embedding_error, grid_dp, grid_dp_nd
+
+
+def noise_law(kind: str, sd: float):
+    """The TCL's noise: normal, Student-t (ν = 3) or Laplace, all with standard deviation sd."""
+    if kind == "normal":
+        return stats.norm(0.0, sd)
+    if kind == "t3":
+        return stats.t(3, 0.0, sd / np.sqrt(3.0))
+    if kind == "laplace":
+        return stats.laplace(0.0, sd / np.sqrt(2.0))
+    raise SystemExit(f"unknown --noise {kind!r}; expected normal, t3 or laplace")
+
+
+def frontier(paths: list[str], out: str) -> None:
+    """The trust–tightness frontier from the JSON rows of earlier runs: one point per
+    (method, confidence), x the mean robust/true ratio, y the coverage; colour: the
+    run's setting, marker: the method, the calibrated points labelled by confidence.
+    The right panel zooms on coverage near 1, where the robust sets sit."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), gridspec_kw={"width_ratios": [1, 1.3]})
+    markers = {
+        "nominal": "o",
+        "mmd-ball": "s",
+        "mmd-support": "D",
+        "moment": "^",
+        "calibrated": "*",
+    }
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    seen: set[str] = set()
+    for n, path in enumerate(paths):
+        doc = json.loads(Path(path).read_text())
+        colour = colours[n % len(colours)]
+        for ax in axes:
+            ax.plot([], [], color=colour, lw=6, label=doc["label"]) if ax is axes[0] else None
+        for i, row in enumerate(doc["rows"]):
+            base = row["method"].split(" ")[0].split("@")[0]
+            mk = markers.get(base, "x")
+            for ax in axes:
+                ax.scatter(
+                    row["ratio"],
+                    row["coverage"],
+                    marker=mk,
+                    color=colour,
+                    s=90 if mk == "*" else 40,
+                    zorder=3,
+                )
+            if base == "calibrated":
+                axes[1].annotate(
+                    row["method"].split("@")[1],
+                    (row["ratio"], row["coverage"]),
+                    fontsize=7,
+                    xytext=(4, -9 if i % 2 else 4),
+                    textcoords="offset points",
+                    color=colour,
+                )
+            seen.add(base)
+    for base in sorted(seen):
+        axes[1].scatter([], [], marker=markers.get(base, "x"), color="k", label=base)
+    for ax in axes:
+        ax.axhline(0.95, color="grey", lw=0.6, ls="--")
+        ax.set_xlabel("tightness: mean robust / true value of the returned policy")
+        ax.set_xlim(-0.02, 1.08)
+    axes[0].set_ylim(-0.02, 1.04)
+    axes[0].set_ylabel("coverage: share of (data set, x) with robust <= true + 0.005")
+    axes[0].set_title("all methods")
+    axes[1].set_ylim(0.94, 1.004)
+    axes[1].set_title("zoom: coverage >= 0.94 (labels: confidence)")
+    axes[0].legend(fontsize=7, loc="lower left", title="setting (colour)", title_fontsize=7)
+    axes[1].legend(fontsize=7, loc="lower left", title="method (marker)", title_fontsize=7)
+    fig.suptitle("Trust–tightness frontier, TCL, 18 stages")
+    fig.tight_layout()
+    fig.savefig(out, dpi=130)
+    print(f"wrote {out}")
+
+
+def merge(paths: list[str], out: str, label: str) -> None:
+    """One JSON from runs of the same setting on disjoint data sets (``--seed``): every
+    figure is a mean over data sets (or over pairs, the same number per data set), so
+    the merged row is the mean weighted by each run's data sets."""
+    docs = [json.loads(Path(p).read_text()) for p in paths]
+    merged = []
+    for row in docs[0]["rows"]:
+        parts = [r for d in docs for r in d["rows"] if r["method"] == row["method"]]
+        k = np.array([r["datasets"] for r in parts], dtype=float)
+        new = {"method": row["method"], "datasets": int(k.sum())}
+        for key in ("coverage", "strict", "ratio", "value", "loss", "seconds"):
+            new[key] = float(np.dot(k, [r[key] for r in parts]) / k.sum())
+        merged.append(new)
+    doc = dict(label=label or docs[0]["label"], merged=paths, rows=merged)
+    Path(out).write_text(json.dumps(doc, indent=1))
+    for r in merged:
+        print(
+            f"| {r['method']} | {r['datasets']} | {r['coverage']:.3f} | {r['strict']:.3f} | "
+            f"{r['ratio']:.3f} | {r['value']:.3f} | {r['loss']:.4f} | {r['seconds']:.1f} |"
+        )
 
 
 def methods(
-    confidence: float, replicates: int, seed: int, support_grid: int = 0, system=None
+    confidence: float,
+    replicates: int,
+    seed: int,
+    support_grid: int = 0,
+    system=None,
+    confidences: tuple[float, ...] = (),
 ) -> dict[str, object]:
     """The ambiguity sets compared; each MMD one at the bootstrap radius.
 
@@ -48,6 +165,8 @@ def methods(
     is told the true noise law, which a data-driven method is not).
     """
     out: dict[str, object] = {"nominal": kdrc.Nominal()}
+    for c in confidences or (confidence,):
+        out[f"calibrated@{c}"] = kdrc.Calibrated(confidence=c)
     common = dict(radii="auto", confidence=confidence, replicates=replicates, seed=seed)
     out["mmd-ball"] = kdrc.MMDBall(**common)
     if "mmd-support" in AMBIGUITY_SETS:
@@ -69,6 +188,23 @@ def main() -> None:
     p.add_argument("--datasets", type=int, default=20, help="K independent data sets")
     p.add_argument("--samples", type=int, default=1000, help="m transitions per data set")
     p.add_argument("--noise-sd", type=float, default=0.4)
+    p.add_argument("--noise", default="normal", help="normal, t3 or laplace")
+    p.add_argument(
+        "--system",
+        default="tcl",
+        help="tcl, or double-integrator (2-D, S = [-1, 1]², 35 points in S, exact grid DP "
+        "on min(cells, 150)² cells; the TCL-only options are ignored)",
+    )
+    p.add_argument(
+        "--confidences", default="", help="comma list: one calibrated row per confidence"
+    )
+    p.add_argument("--json", default="", help="write the rows to this JSON file")
+    p.add_argument("--label", default="", help="the rows' label in the frontier plot")
+    p.add_argument("--frontier", default="", help="PNG: draw the frontier from JSON files")
+    p.add_argument("--merge", default="", help="JSON: merge the input runs (disjoint seeds)")
+    p.add_argument(
+        "inputs", nargs="*", help="JSON files of earlier runs (with --frontier or --merge)"
+    )
     p.add_argument("--horizon", type=int, default=18)
     p.add_argument("--confidence", type=float, default=0.95)
     p.add_argument("--replicates", type=int, default=50)
@@ -93,17 +229,49 @@ def main() -> None:
         help="comma list of: nominal, mmd-ball, mmd-support, moment, moment-system",
     )
     args = p.parse_args()
+    if args.frontier:
+        frontier(args.inputs, args.frontier)
+        return
+    if args.merge:
+        merge(args.inputs, args.merge, args.label)
+        return
+    confidences = tuple(float(c) for c in args.confidences.split(",") if c)
 
-    system = kdrc.TCL(noise=stats.norm(0.0, args.noise_sd))
+    if args.system == "tcl":
+        system = kdrc.TCL(noise=noise_law(args.noise, args.noise_sd))
+        lo, hi = np.array([19.0]), np.array([22.0])
+        grid = np.linspace(19.0, 22.0, 35)[:, None]  # every output point in S
+
+        def exact(policy=None):
+            return grid_dp(system, problem, 19.0, 22.0, cells=args.cells, policy=policy)
+
+        def embedding(data):
+            kernel = kdrc.StateActionKernel(kdrc.Gaussian(args.output_gamma), kdrc.Delta())
+            return kdrc.ConditionalMeanEmbedding(kernel).fit(data)
+
+    elif args.system == "double-integrator":
+        system = kdrc.DoubleIntegrator()
+        lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+        g = np.meshgrid(np.linspace(-0.9, 0.9, 7), np.linspace(-0.9, 0.9, 5), indexing="ij")
+        grid = np.column_stack([c.ravel() for c in g])  # 35 points in S
+        cells = min(args.cells, 150)
+
+        def exact(policy=None):
+            return grid_dp_nd(system, problem, lo, hi, cells=(cells, cells), policy=policy)
+
+        def embedding(data):
+            return kdrc.ConditionalMeanEmbedding().fit(data)
+
+    else:
+        raise SystemExit(f"unknown --system {args.system!r}")
     problem = kdrc.SafetyProblem(
-        horizon=args.horizon, actions=[[0.0], [1.0]], safe_set=kdrc.Box((19.0,), (22.0,))
+        horizon=args.horizon, actions=system.actions, safe_set=kdrc.Box(tuple(lo), tuple(hi))
     )
-    grid = np.linspace(18.0, 23.0, 35)[:, None]
     inside = problem.safe_set.contains(grid)
     xs = grid[inside]
     t0 = time.perf_counter()
     with threadpool_limits(args.threads):
-        optimum = grid_dp(system, problem, 19.0, 22.0, cells=args.cells).value(xs)
+        optimum = exact().value(xs)
         rows: dict[str, list] = {}
         seconds: dict[str, float] = {}
         radii = []
@@ -111,32 +279,43 @@ def main() -> None:
         probe = np.linspace(19.0, 22.0, 200)[:, None]
         for k in range(args.datasets):
             data = kdrc.sample_transitions(
-                system, args.samples, lower=[19], upper=[22], seed=args.seed + 1000 + k
+                system, args.samples, lower=lo, upper=hi, seed=args.seed + 1000 + k
             )
-            cme = kdrc.ConditionalMeanEmbedding(
-                kdrc.StateActionKernel(kdrc.Gaussian(args.output_gamma), kdrc.Delta())
-            ).fit(data)
-            true_err.append(embedding_error(cme, system, probe, problem.action_array))
+            cme = embedding(data)
+            if args.noise == "normal" and args.system == "tcl":  # the closed form: normal noise
+                true_err.append(embedding_error(cme, system, probe, problem.action_array))
             chosen = methods(
-                args.confidence, args.replicates, args.seed + k, args.support_grid, system
+                args.confidence,
+                args.replicates,
+                args.seed + k,
+                args.support_grid,
+                system,
+                confidences,
             )
             wanted = args.methods.split(",")
-            chosen = {n: a for n, a in chosen.items() if n.split(" ")[0] in wanted}
+            chosen = {n: a for n, a in chosen.items() if n.split(" ")[0].split("@")[0] in wanted}
             for name, amb in chosen.items():
                 tm = time.perf_counter()
                 res = kdrc.solve(problem, cme, amb, points=grid)
                 seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - tm
                 robust = res.values[0, 0][inside]
-                truth = grid_dp(
-                    system, problem, 19.0, 22.0, cells=args.cells, policy=res.policy_fn()
-                ).value(xs)
+                truth = exact(res.policy_fn()).value(xs)
                 rows.setdefault(name, []).append((robust, truth))
                 if res.calibration is not None and not radii[k:]:
                     radii.append(res.radii[0])
+            done = summarise(rows, seconds, optimum, args)
+            print(
+                f"data set {k + 1}/{args.datasets}: "
+                + "; ".join(
+                    f"{r['method']} cov {r['coverage']:.3f} ratio {r['ratio']:.3f}" for r in done
+                ),
+                flush=True,
+            )
     elapsed = time.perf_counter() - t0
 
     print(
-        f"TCL, noise N(0, {args.noise_sd}²), horizon {args.horizon}, m = {args.samples}, "
+        f"{args.system}, noise {args.noise} (sd {args.noise_sd}), horizon {args.horizon}, "
+        f"m = {args.samples}, "
         f"K = {args.datasets} data sets, {int(inside.sum())} grid points in S, "
         f"confidence {args.confidence} ({args.replicates} bootstrap replicates); "
         + (f"mmd-support on {args.support_grid} grid points; " if args.support_grid else "")
@@ -148,7 +327,7 @@ def main() -> None:
         )
         + f"{elapsed:.0f} s"
     )
-    if radii:
+    if radii and true_err:
         eps = np.asarray(radii)[:, None, None]
         err = np.stack(true_err)  # (K, 200, 2)
         print(
@@ -159,19 +338,42 @@ def main() -> None:
         )
     print()
     print(
-        "| method | coverage | mean robust value | mean gap to optimum | mean policy loss "
-        "| solve s / data set |"
+        "| method | coverage | strict | mean robust / true | mean robust value "
+        "| mean policy loss | solve s / data set |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
+    for row in summarise(rows, seconds, optimum, args):
+        print(
+            f"| {row['method']} | {row['coverage']:.3f} | {row['strict']:.3f} | "
+            f"{row['ratio']:.3f} | {row['value']:.3f} | {row['loss']:.4f} | "
+            f"{row['seconds']:.1f} |"
+        )
+
+
+def summarise(rows, seconds, optimum, args) -> list[dict]:
+    """The table's rows (and, with ``--json``, the file: rewritten after every data set)."""
+    out_rows = []
     for name, pairs in rows.items():
         robust = np.concatenate([r for r, _ in pairs])
         truth = np.concatenate([t for _, t in pairs])
         opt = np.tile(optimum, len(pairs))
-        cover = np.mean(robust <= truth + 1e-9)
-        print(
-            f"| {name} | {cover:.3f} | {robust.mean():.3f} | {np.mean(opt - robust):.3f} | "
-            f"{np.mean(opt - truth):.4f} | {seconds[name] / len(pairs):.1f} |"
+        out_rows.append(
+            dict(
+                method=name,
+                datasets=len(pairs),
+                coverage=float(np.mean(robust <= truth + 0.005)),
+                strict=float(np.mean(robust <= truth + 1e-9)),
+                ratio=float(np.mean([r.mean() / t.mean() for r, t in pairs])),
+                value=float(robust.mean()),
+                loss=float(np.mean(opt - truth)),
+                seconds=seconds[name] / len(pairs),
+            )
         )
+    if args.json:
+        label = args.label or f"{args.noise}, m={args.samples}"
+        doc = dict(label=label, args=vars(args), rows=out_rows)
+        Path(args.json).write_text(json.dumps(doc, indent=1))
+    return out_rows
 
 
 if __name__ == "__main__":
