@@ -230,13 +230,16 @@ def test_bad_level_or_levels(bad):
 
 
 def test_too_few_transitions_for_an_action(small_cme):
+    # 6 transitions of action 1 pass the support check (at least 5) but cannot
+    # certify anything at a per-backup level of 0.001 (at least ln(1000)/ln(2), 10)
     tr = small_cme.transitions_
     keep = np.flatnonzero(tr.actions[:, 0] == 0.0)
-    keep = np.concatenate([keep, np.flatnonzero(tr.actions[:, 0] == 1.0)[:2]])
+    keep = np.concatenate([keep, np.flatnonzero(tr.actions[:, 0] == 1.0)[:6]])
     cme = kdrc.ConditionalMeanEmbedding(small_cme.kernel_, regularization=1.0).fit(tr.subset(keep))
-    need = min_transitions(backup_level(0.99))
-    with pytest.raises(InputError, match=rf"action \[1.0\] has 2 transition.*at least {need}"):
-        kdrc.solve(_tcl_problem(2), cme, kdrc.Calibrated(confidence=0.99))
+    need = min_transitions(0.001)
+    assert need == 10
+    with pytest.raises(InputError, match=rf"action \[1.0\] has 6 transition.*at least {need}"):
+        kdrc.solve(_tcl_problem(2), cme, kdrc.Calibrated(level=0.001))
 
 
 def _problem_file(tmp_path, ambiguity: str):
