@@ -622,3 +622,31 @@ def test_entry_point_in_a_subprocess(tmp_path):
         [sys.executable, "-m", "kdrc", "--version"], capture_output=True, text=True, env=env
     )
     assert v.returncode == 0 and v.stdout.startswith("kdrc ")
+
+
+def test_a_bug_is_one_line_and_exit_70_and_a_traceback_only_when_asked(work, tmp_path):
+    # an exception that is not kdrc's (a bug, here injected into the fit) must not
+    # print a traceback at a user: one line that says it is a bug, and exit status 70
+    code = (
+        "import sys\n"
+        "from kdrc.embedding.cme import ConditionalMeanEmbedding\n"
+        "def fit(self, *a, **k):\n"
+        "    raise TypeError('injected: unsupported operand')\n"
+        "ConditionalMeanEmbedding.fit = fit\n"
+        "from kdrc.cli.app import main\n"
+        "sys.argv = ['kdrc', 'solve', sys.argv[1], '--out', sys.argv[2], '--quiet']\n"
+        "main()\n"
+    )
+    args = [sys.executable, "-c", code, str(work / "problem.toml"), str(tmp_path / "out")]
+    env = {k: v for k, v in os.environ.items() if k != "KDRC_DEBUG"}
+    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 70, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert lines[0].startswith("kdrc: internal error: TypeError: injected: unsupported operand")
+    assert "KDRC_DEBUG=1" in lines[0]
+    assert not (tmp_path / "out").exists()
+    debug = subprocess.run(
+        args, capture_output=True, text=True, env={**env, "KDRC_DEBUG": "1"}, timeout=120
+    )
+    assert debug.returncode != 0 and "Traceback" in debug.stderr

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import shlex
 import sys
 import time
@@ -60,9 +61,16 @@ def _one_line(msg: str) -> str:
     return " ".join(str(msg).split())
 
 
+#: Set (to anything) to get Python's traceback of an internal error instead of one line.
+DEBUG_ENV = "KDRC_DEBUG"
+#: Exit status of an internal error (a bug), EX_SOFTWARE of sysexits.h.
+INTERNAL_ERROR = 70
+
+
 @contextlib.contextmanager
 def _errors() -> Iterator[None]:
-    """Turn kdrc's errors (and OS errors) into one line on stderr and exit status 1."""
+    """Turn kdrc's errors (and OS errors) into one line on stderr and exit status 1; any
+    other exception (a bug) into one line and exit status 70 (with KDRC_DEBUG set: raised)."""
     from kdrc.core.errors import KdrcError
 
     try:
@@ -77,6 +85,15 @@ def _errors() -> Iterator[None]:
     except KeyboardInterrupt:
         typer.echo("kdrc: interrupted", err=True)
         raise typer.Exit(130) from None
+    except Exception as exc:
+        if type(exc).__module__.split(".")[0] in ("typer", "click") or os.environ.get(DEBUG_ENV):
+            raise  # the command line's own exits and usage errors; a traceback when asked
+        typer.echo(
+            f"kdrc: internal error: {type(exc).__name__}: {_one_line(str(exc))} (a bug in kdrc: "
+            f"please report it with the command; {DEBUG_ENV}=1 prints the traceback)",
+            err=True,
+        )
+        raise typer.Exit(INTERNAL_ERROR) from None
 
 
 def _invocation(ctx: typer.Context) -> dict[str, Any]:
