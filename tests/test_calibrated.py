@@ -378,3 +378,136 @@ def test_never_above_nominal_on_every_embedding_path(cme):
     nom = kdrc.solve(problem, fitted, kdrc.Nominal(), points=xs)
     assert np.all(res.values[0, 0] <= nom.values[0, 0] + 1e-6)
     assert res.values[0, 0].max() > 0.05  # and not vacuous
+
+
+# ------------------------------------------------- explicit weights vs the per-stage solve
+_PATHS = [
+    lambda: kdrc.ConditionalMeanEmbedding(),
+    lambda: kdrc.ConditionalMeanEmbedding(factorization="dense"),
+    lambda: kdrc.ConditionalMeanEmbedding(approximation=kdrc.Nystrom(rank=100)),
+    lambda: kdrc.ConditionalMeanEmbedding(
+        kdrc.StateActionKernel(kdrc.Gaussian(100.0), kdrc.Gaussian(4.0))
+    ),
+    lambda: kdrc.ConditionalMeanEmbedding(regularization=1e-2, normalize=False),
+]
+_PATH_IDS = ["default", "dense", "nystrom", "gaussian-actions", "unnormalised"]
+
+
+@pytest.mark.parametrize("cme", _PATHS, ids=_PATH_IDS)
+def test_weight_blocks_reproduce_expect(cme):
+    # The explicit weights are the embedding's own: B^T f[idx] equals expect(f) (one
+    # solve with the same factor each way; only the summation order differs, 1e-9).
+    data = kdrc.sample_transitions(kdrc.TCL(), 250, lower=[19], upper=[22], seed=4)
+    fitted = cme().fit(data)
+    xs = np.linspace(19.0, 22.0, 9)[:, None]
+    acts = np.array([[0.0], [1.0], [0.5]])
+    gram = fitted.query_gram(xs)
+    f = np.random.default_rng(0).normal(size=(250, 3))
+    want = fitted.expect(f, gram=gram, actions=acts)
+    blocks = fitted.weight_blocks(acts, gram=gram, block=4)
+    for j, (idx, B) in enumerate(blocks):
+        np.testing.assert_allclose(B.T @ f[idx], want[:, j], atol=1e-9)
+    assert sum(B.nbytes for _, B in blocks) <= fitted.weight_bytes(9, 3)
+
+
+@pytest.mark.parametrize("cme", _PATHS, ids=_PATH_IDS)
+def test_explicit_weights_and_the_per_stage_solve_agree(cme, monkeypatch):
+    # Two ways to the same CDF at the same thresholds: explicit weights summed by bins
+    # (O(n m) a stage) and one expect() of the indicator columns (O(n m L)).  In float64
+    # they differ by rounding (1e-12) only, which could move F̂ across one cell of the CP
+    # table's 1/2048 grid at worst (hence 1e-3; in practice they are equal).  In float32
+    # (the default) the CDF is raised by a bound on its rounding, so one backup is at or
+    # below the float64 one, and within 1e-3 of it (one cell).
+    from kdrc.ambiguity.calibrated import _BoundCalibrated
+
+    data = kdrc.sample_transitions(kdrc.TCL(), 300, lower=[19], upper=[22], seed=3)
+    fitted = cme().fit(data)
+    xs = np.linspace(19.2, 21.8, 6)[:, None]
+    problem = _tcl_problem(4)
+    for amb in (kdrc.Calibrated(levels=8), kdrc.Calibrated(levels=512)):
+        with monkeypatch.context() as mp:
+            mp.setattr(_BoundCalibrated, "weight_dtype", np.float64)
+            explicit = kdrc.solve(problem, fitted, amb, points=xs)
+            mp.setattr(_BoundCalibrated, "max_weight_bytes", 0)
+            solved = kdrc.solve(problem, fitted, amb, points=xs)
+        np.testing.assert_allclose(explicit.values, solved.values, atol=1e-3)
+        np.testing.assert_allclose(explicit.sample_values, solved.sample_values, atol=1e-3)
+        assert np.mean(np.abs(explicit.sample_values - solved.sample_values) < 1e-9) > 0.99
+        assert explicit.diagnostics["n_eff"]["median"] == pytest.approx(
+            solved.diagnostics["n_eff"]["median"], rel=1e-9
+        )
+        single = kdrc.solve(problem, fitted, amb, points=xs)  # the default: float32
+        np.testing.assert_allclose(single.sample_values, explicit.sample_values, atol=1e-2)
+    # one backup from the same values: float32 at or below float64, by at most a cell
+    A = problem.action_array
+    gram = fitted.query_gram(np.vstack([data.next_states, xs]))
+    v = np.clip(1.0 - ((data.next_states[:, :1] - 20.5) / 1.6) ** 2, 0.0, 1.0)
+    one = {}
+    for dt in (np.float64, np.float32):
+        with monkeypatch.context() as mp:
+            mp.setattr(_BoundCalibrated, "weight_dtype", dt)
+            one[dt] = kdrc.Calibrated().bind(fitted, A).worst_case(v, gram, A, "inf").values
+    assert np.all(one[np.float32] <= one[np.float64] + 1e-12)
+    assert np.all(one[np.float32] >= one[np.float64] - 1e-3)
+
+
+def test_binned_cdf_is_the_indicator_product():
+    # Independent of the embedding: random signed weights, values with ties and zeros.
+    from kdrc.ambiguity.calibrated import binned_cdf
+
+    rng = np.random.default_rng(5)
+    u = rng.choice([0.0, 0.1, 0.3, 0.3, 0.7, 1.0], size=40) + 0.0
+    t = np.array([0.1, 0.3, 0.5, 1.0])
+    idx = [np.arange(0, 25), np.arange(25, 40), np.empty(0, dtype=np.int64)]
+    B = [rng.normal(size=(i.size, 7)) for i in idx]
+    blocks = list(zip(idx, B, strict=True))
+    E = binned_cdf(blocks, u, t, 7)
+    below = np.zeros((3, 5), dtype=np.int64)
+    sub = binned_cdf(blocks, u, t, 7, chunk=3, below=below)  # bins split in sums of <= 3
+    single = binned_cdf([(i, b.astype(np.float32)) for i, b in blocks], u, t, 7, chunk=3)
+    for j, (i, b) in enumerate(blocks):
+        cols = np.hstack([(u[i, None] < t[None, :]).astype(float), np.ones((i.size, 1))])
+        np.testing.assert_allclose(E[:, j, :], b.T @ cols, atol=1e-12)
+        np.testing.assert_allclose(sub[:, j, :], b.T @ cols, atol=1e-12)
+        # float32 within the bound the set adds: (chunk + 1) u Σ|β| per sum
+        bound = 4 * 2.0**-24 * np.abs(b).sum(axis=0)
+        assert np.all(np.abs(single[:, j, :] - b.T @ cols) <= bound[:, None] + 1e-12)
+        np.testing.assert_array_equal(below[j], cols.sum(axis=0))
+
+
+def test_more_levels_never_lower_the_value_with_nonnegative_weights():
+    # Thresholds at every distinct value give the set's exact worst case; fewer
+    # (quantiles) round down.  With nonnegative weights the finer set is a subset, so
+    # its worst case is >= (the table is the same at all three).  The quantile grids are
+    # nested here: 8 levels sit at steps of 1/7 = 9/63 of the 64 levels, and 300 is all.
+    rng = np.random.default_rng(8)
+    u = rng.uniform(size=300)
+    w = rng.dirichlet(np.ones(300), size=5)
+    ne = kish(w)
+    vals = []
+    for L in (8, 64, 300):
+        t = _thresholds(u, L)
+        F = monotone_cdf(w @ (u[:, None] < t[None, :]).astype(float))
+        vals.append(band_lower(t, cp_table(0.2).lookup(ne, F)))
+    assert np.all(vals[0] <= vals[1] + 1e-12) and np.all(vals[1] <= vals[2] + 1e-12)
+    np.testing.assert_allclose(vals[2], band_worst_case(w, u, ne, 0.2), atol=2e-3)
+
+
+def test_the_resource_estimate_counts_the_kept_weights(small_cme):
+    # What the DP's memory estimate adds for the set is what it keeps (float32, n × m).
+    from kdrc.ambiguity.base import per_gram, stage_bytes
+    from kdrc.core import resources
+
+    A = np.array([[0.0], [1.0]])
+    xs = np.linspace(19.2, 21.8, 5)[:, None]
+    gram = small_cme.query_gram(np.vstack([small_cme.transitions_.next_states, xs]))
+    bound = kdrc.Calibrated().bind(small_cme, A)
+    v = np.linspace(0.0, 1.0, small_cme.m)[:, None]
+    bound.worst_case(v, gram, A, "inf")
+    kept = per_gram(bound, gram)[("weights", A.tobytes())]
+    held = sum(B.nbytes for _, B in kept)
+    m, n = small_cme.m, gram.shape[0]
+    assert held == stage_bytes(kdrc.Calibrated(), m=m, queries=n, actions=2, blocked=True)
+    assert stage_bytes(kdrc.Nominal(), m=m, queries=n, actions=2, blocked=True) == 0
+    base = resources.dp_need(m, 5, 18, 2, 1)
+    assert resources.dp_need(m, 5, 18, 2, 1, worst_case_bytes=held).bytes == base.bytes + held

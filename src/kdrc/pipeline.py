@@ -15,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from kdrc.ambiguity.base import stage_flops
+from kdrc.ambiguity.base import stage_bytes, stage_flops
 from kdrc.config import (
     Config,
     config_to_dict,
@@ -191,6 +191,9 @@ def _check_resources(
         R,
         extra=extra,
         worst_case_flops=stage_flops(ambiguity, m=m, queries=queries, actions=M, radii=R),
+        worst_case_bytes=stage_bytes(
+            ambiguity, m=m, queries=queries, actions=M, blocked=delta and rank is None
+        ),
         width=rank,
         robust=config.ambiguity.type != "nominal",
         blocked=delta,

@@ -163,6 +163,21 @@ def stage_flops(spec, *, m: int, queries: int, actions: int, radii: int) -> floa
     return float(own(spec, m=int(m), queries=int(queries), actions=int(actions), radii=int(radii)))
 
 
+def stage_bytes(spec, *, m: int, queries: int, actions: int, blocked: bool) -> int:
+    """Bytes a bound set holds across the stages beyond the DP's own arrays.
+
+    An optional capability of an :class:`AmbiguitySet`, like :func:`stage_flops`: a
+    specification may define ``stage_bytes(m=, queries=, actions=, blocked=)``
+    (``blocked``: a product kernel with a delta action kernel on the exact path) for
+    the memory estimate of :func:`kdrc.core.resources.dp_need`; 0 for a set that does
+    not (e.g. ``calibrated`` keeps its explicit weights, the query Gram's size).
+    """
+    own = getattr(type(spec), "stage_bytes", None)
+    if own is None:
+        return 0
+    return int(own(spec, m=int(m), queries=int(queries), actions=int(actions), blocked=blocked))
+
+
 #: The ambiguity sets by the name a problem file gives (``[ambiguity] type = ...``).
 AMBIGUITY_SETS: dict[str, type] = {}
 

@@ -39,17 +39,37 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+from scipy import sparse
 
 from kdrc.ambiguity.base import Bound, Sense, WorstCase, check_values, per_gram, register
 from kdrc.ambiguity.calibration import check_confidence
 from kdrc.core.errors import InputError
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import Delta
-from kdrc.solvers.band import band_lower, cp_table, monotone_cdf
+from kdrc.solvers.band import band_lower, cp_table, kish, monotone_cdf
 
 __all__ = ["Calibrated", "backup_level", "min_transitions"]
 
 #: Construction recorded in a result's diagnostics.
+#: Default :attr:`_BoundCalibrated.max_weight_bytes` (the DP's query-Gram cache size).
+WEIGHT_BYTES = 1536 * 2**20
+
+#: dtype of the explicit weights the DP keeps: float32 halves their memory and each
+#: stage's pass over them; the rounding is bounded and added to the CDF (:data:`CHUNK`).
+WEIGHT_DTYPE = np.float32
+
+#: Samples per float32 partial sum.  A weight stored in float32 and a recursive float32
+#: sum of at most CHUNK of them err by at most (CHUNK + 1) u Σ|β_i| (the unit roundoff
+#: u = 2⁻²⁴; Higham, *Accuracy and Stability*, §4.2), the float64 sums after that by
+#: far less.  A CDF value is a ratio of two such sums near 1 (or, unnormalised, a
+#: difference), so it errs by at most about twice that: each one is raised by
+#: 2.5 (CHUNK + 2) u ‖β‖₁ (2.7e-6 ‖β‖₁ at 16), which keeps it at or above the float64
+#: one (an exact 0, a sum with no sample in it, is left as it is).
+CHUNK = 16
+
+#: Query rows of the CDF, the Clopper–Pearson lookup and the worst case taken at a time.
+ROWS = 512
+
 CONSTRUCTION = "clopper-pearson band on the law of V(X+) under the CME weights (Kish n_eff)"
 
 
@@ -133,6 +153,17 @@ class Calibrated:
         """The per-backup level α used."""
         return float(self.level) if self.level is not None else backup_level(self.confidence)
 
+    def stage_bytes(self, *, m: int, queries: int, actions: int, blocked: bool) -> int:
+        """Bytes of the explicit weights the DP keeps (:func:`kdrc.ambiguity.base.stage_bytes`).
+
+        ``4 n m`` (float32, :data:`WEIGHT_DTYPE`) with a delta action kernel (half the
+        query Gram), ``4 n M m`` otherwise; 0 above :data:`WEIGHT_BYTES`, where each
+        stage solves instead.
+        """
+        size = np.dtype(WEIGHT_DTYPE).itemsize
+        w = size * int(queries) * int(m) * (1 if blocked else int(actions))
+        return w if w <= WEIGHT_BYTES else 0
+
     def bind(self, cme: ConditionalMeanEmbedding, actions=None) -> _BoundCalibrated:
         alpha = self.alpha
         if actions is not None:
@@ -156,6 +187,77 @@ def _check_counts(cme: ConditionalMeanEmbedding, actions: np.ndarray, alpha: flo
                 "backup to certify any value above 1/2 (record more transitions that take "
                 "it, or remove it from the problem's actions)"
             )
+
+
+def binned_cdf(
+    blocks: list[tuple[np.ndarray, np.ndarray]],
+    u: np.ndarray,
+    t: np.ndarray,
+    n: int,
+    chunk: int | None = None,
+    below: np.ndarray | None = None,
+) -> np.ndarray:
+    """``Σ_i β_i 1[u_i < t_j]`` at every threshold and, last, ``Σ_i β_i``: (n, M, L + 1).
+
+    From explicit weights (:meth:`ConditionalMeanEmbedding.weight_blocks`): each sample
+    falls in the bin of the thresholds it lies between; one pass over the weights sums
+    each bin (a sparse 0/1 matrix times the sample-major weights, in the weights'
+    dtype), and a cumulative sum over the bins in float64 gives the CDF.  O(n m) per
+    call whatever L is, against O(n m L) for the same columns through
+    :meth:`ConditionalMeanEmbedding.expect`.  ``chunk``: bins are split into sums of at
+    most that many samples (bounding the rounding of a float32 sum: :data:`CHUNK`).
+    ``below`` (M, L + 1), if given, receives the number of samples in each sum (0: the
+    sum is an exact 0, with no rounding).
+    """
+    L = t.size
+    E = np.zeros((n, len(blocks), L + 1))
+    for j, (idx, B) in enumerate(blocks):
+        if not idx.size:
+            continue
+        k = np.searchsorted(t, u[idx], side="right")  # u_i < t_j  <=>  k_i <= j
+        if below is not None:
+            below[j] = np.cumsum(np.bincount(k, minlength=L + 1))
+        if chunk is None:
+            rows, ends = k, np.arange(1, L + 2)
+        else:
+            order = np.argsort(k, kind="stable")
+            counts = np.bincount(k, minlength=L + 1)
+            first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+            ends = np.cumsum(-(-counts // chunk))  # sub-bins through bin k
+            rank = np.empty(idx.size, dtype=np.int64)
+            rank[order] = np.arange(idx.size) - first[k[order]]
+            rows = (ends - (-(-counts // chunk)))[k] + rank // chunk
+        S = sparse.csr_matrix(
+            (np.ones(idx.size, dtype=B.dtype), (rows, np.arange(idx.size))),
+            shape=(int(ends[-1]), idx.size),
+        )
+        Z = np.zeros((int(ends[-1]) + 1, n))
+        Z[1:] = S @ B  # the weight of each (sub-)bin
+        np.cumsum(Z, axis=0, out=Z)
+        E[:, j, :] = Z[ends].T
+    return E
+
+
+def _cdf(E: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+    """The estimated CDF at the thresholds from ``E`` (..., L + 1) of :func:`binned_cdf`.
+
+    Weights that sum to less than one (normalize=False: ridge shrinkage) leave mass
+    unaccounted for; it is put at the lower bound (the conservative side), so the
+    robust value stays below the nominal one.  A sum above one is normalised.  The
+    result is clipped to [0, 1] and made nondecreasing (:func:`monotone_cdf`); ``up``, a
+    bound on the rounding of ``E``, is added before that (so that a sum below ``-up``
+    still clips to an exact 0).
+    """
+    total = E[..., -1:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        F = np.where(
+            total >= 1.0,
+            E[..., :-1] / np.where(total >= 1.0, total, 1.0),
+            E[..., :-1] + (1.0 - total),
+        )
+    if up is not None:
+        F += up
+    return monotone_cdf(F)
 
 
 def _thresholds(u: np.ndarray, levels: int) -> np.ndarray:
@@ -185,6 +287,43 @@ class _BoundCalibrated(Bound):
         self._warm: dict = {}
         self._neff_stats: list[np.ndarray] = []
 
+    #: Largest explicit weights (:meth:`ConditionalMeanEmbedding.weight_blocks`) kept per
+    #: query Gram, in bytes; above it each stage takes the CDF by one embedding solve.
+    max_weight_bytes: ClassVar[int] = WEIGHT_BYTES
+    #: dtype they are kept in (:data:`WEIGHT_DTYPE`).
+    weight_dtype: ClassVar[type] = WEIGHT_DTYPE
+
+    def _weights(self, gram, actions: np.ndarray):
+        """The explicit weights at ``gram`` (kept with it), or None: the per-stage solve.
+
+        Kept when they fit :attr:`max_weight_bytes` (for a delta action kernel they are
+        the size of the query Gram).  They cost one solve per action block, the one the
+        effective sizes need anyway, and they give those sizes too.
+        """
+        store = per_gram(self, gram)
+        key = ("weights", actions.tobytes())
+        if key not in store:
+            blocks = None
+            dt = np.dtype(self.weight_dtype)
+            size = self.cme.weight_bytes(gram.shape[0], actions.shape[0]) // 8 * dt.itemsize
+            if size <= self.max_weight_bytes:
+                blocks = self.cme.weight_blocks(actions, gram=gram, dtype=dt)
+                ne = np.zeros((gram.shape[0], actions.shape[0]))
+                slack = np.zeros_like(ne)
+                for j, (_, B) in enumerate(blocks):
+                    for lo in range(0, B.shape[1] if B.shape[0] else 0, ROWS):
+                        sl = slice(lo, min(B.shape[1], lo + ROWS))
+                        part = B[:, sl].astype(np.float64)
+                        ne[sl, j] = kish(part, axis=0)
+                        slack[sl, j] = np.abs(part).sum(axis=0)
+                u32 = float(np.finfo(dt).eps) / 2.0  # unit roundoff
+                eps = 0.0 if dt == np.float64 else 2.5 * (CHUNK + 2) * u32
+                store[("n_eff", actions.tobytes())] = ne
+                store[("slack", actions.tobytes())] = eps * slack
+                self._neff_stats.append(ne.ravel())
+            store[key] = blocks
+        return store[key]
+
     def n_eff(self, gram, actions: np.ndarray) -> np.ndarray:
         """Kish effective sample size (n, M) of the signed, normalised weights at ``gram``."""
         store = per_gram(self, gram)
@@ -211,23 +350,35 @@ class _BoundCalibrated(Bound):
         n, M = gram.shape[0], actions.shape[0]
         if t.size == 0:  # every value at the anchor
             return WorstCase(np.full((n, M, 1), anchor))
-        cols = np.empty((u.shape[0], t.size + 1))
-        cols[:, :-1] = u[:, None] < t[None, :]
-        cols[:, -1] = 1.0
-        E = self.cme.expect(cols, gram=gram, actions=actions)  # (n, M, L + 1)
-        # Weights that sum to less than one (normalize=False: ridge shrinkage) leave mass
-        # unaccounted for; it is put at the lower bound (the conservative side), so the
-        # robust value stays below the nominal one.  A sum above one is normalised.
-        total = E[..., -1:]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            F = np.where(
-                total >= 1.0,
-                E[..., :-1] / np.where(total >= 1.0, total, 1.0),
-                E[..., :-1] + (1.0 - total),
-            )
-        F = monotone_cdf(F)
-        U = cp_table(self.alpha).lookup(self.n_eff(gram, actions), F)
-        lower = band_lower(t, U)
+        blocks = self._weights(gram, actions)
+        slack = None
+        if blocks is not None:
+            B0 = next((B for _, B in blocks if B.size), None)
+            single = B0 is not None and B0.dtype != np.float64
+            below = np.zeros((M, t.size + 1), dtype=np.int64)
+            E = binned_cdf(blocks, u, t, n, CHUNK if single else None, below)  # (n, M, L + 1)
+            if single:
+                slack = per_gram(self, gram)[("slack", actions.tobytes())]
+                empty = below[:, :-1] == 0  # exact zeros: no rounding to allow for
+                if self.cme.normalize:  # normalised weights sum to 1 but for float32 rounding
+                    tot = E[..., -1]
+                    tot[np.abs(tot - 1.0) <= 1e-4] = 1.0
+        else:
+            cols = np.empty((u.shape[0], t.size + 1))
+            cols[:, :-1] = u[:, None] < t[None, :]
+            cols[:, -1] = 1.0
+            E = self.cme.expect(cols, gram=gram, actions=actions)  # (n, M, L + 1)
+        ne = self.n_eff(gram, actions)
+        table = cp_table(self.alpha)
+        lower = np.empty((n, M))
+        for lo in range(0, n, ROWS):  # a few MB at a time, however many thresholds
+            sl = slice(lo, min(n, lo + ROWS))
+            up = None
+            if slack is not None:  # the float32 rounding, on the conservative side
+                exact = empty[None] & (E[sl][..., -1:] >= 1.0)  # 0 / total, no rounding
+                up = np.where(exact, 0.0, slack[sl][..., None])
+            F = _cdf(E[sl], up)
+            lower[sl] = band_lower(t, table.lookup(ne[sl], F))
         out = anchor + lower if sense == "inf" else anchor - lower
         return WorstCase(out[..., None])
 

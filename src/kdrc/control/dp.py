@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from kdrc.ambiguity.base import AmbiguitySet, stage_flops
+from kdrc.ambiguity.base import AmbiguitySet, stage_bytes, stage_flops
 from kdrc.ambiguity.nominal import Nominal
 from kdrc.control.backup import bellman_step, nominal_q, other_side
 from kdrc.control.result import DPResult, ValueBounds
@@ -89,6 +89,7 @@ def _check_resources(problem, cme, bound, G: int, E: int, ambiguity, cache_bytes
     k = cme.kernel_
     rank = cme.rank_
     width = cme.query_bytes(1) // 8
+    blocked = k.combine == "product" and isinstance(k.action, Delta)
     need = resources.dp_need(
         cme.transitions_.m,
         G,
@@ -106,7 +107,14 @@ def _check_resources(problem, cme, bound, G: int, E: int, ambiguity, cache_bytes
             actions=problem.action_array.shape[0],
             radii=len(bound.radii),
         ),
-        blocked=k.combine == "product" and isinstance(k.action, Delta),
+        worst_case_bytes=stage_bytes(
+            ambiguity,
+            m=cme.transitions_.m,
+            queries=cme.transitions_.m + G + E,
+            actions=problem.action_array.shape[0],
+            blocked=blocked and width == cme.transitions_.m,
+        ),
+        blocked=blocked,
         solve_flops=None if rank is None else 4.0 * cme.transitions_.m * rank,
         cache_bytes=cache_bytes,
     )

@@ -352,6 +352,7 @@ def dp_need(
     blocked: bool = False,
     solve_flops: float | None = None,
     worst_case_flops: float = 0.0,
+    worst_case_bytes: int = 0,
     cache_bytes: int = CACHE_BYTES,
     keys: tuple[str, str, str] = ("points", "problem.horizon", "cme"),
 ) -> Need:
@@ -367,7 +368,9 @@ def dp_need(
     and the result copies them once more (``(N+1)(n R + m) + N G R + 2 (N+1) G R``),
     so the peak is about twice that; plus the query Gram (:func:`query_gram_bytes`)
     and the per-stage Q-values of one block of rows, ``8 × rows × M × R × 8``
-    (values, Q-values, both sides, the weight sums).
+    (values, Q-values, both sides, the weight sums), plus what the ambiguity set holds
+    across the stages, ``worst_case_bytes`` (:func:`kdrc.ambiguity.base.stage_bytes`:
+    ``calibrated``'s explicit weights).
 
     Flops: per stage, the expectations ``2 n m M R`` (the query Gram times the
     coefficients: every action meets every transition; ``2 n m R`` when ``blocked``,
@@ -390,7 +393,7 @@ def dp_need(
     gram = query_gram_bytes(n, w, cache_bytes)
     cached = gram == F8 * n * w
     rows = n if cached else max(1, gram // (F8 * max(w, 1)))
-    total = 2 * F8 * held + gram + 8 * F8 * rows * M * R
+    total = 2 * F8 * held + gram + 8 * F8 * rows * M * R + int(worst_case_bytes)
     solve = 2.0 * m * m if solve_flops is None else float(solve_flops)
     pairs = m if blocked else m * M
     per_stage = 2.0 * n * pairs * R + solve * R + (0 if cached else KERNEL_FLOPS * n * m)

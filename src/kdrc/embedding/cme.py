@@ -533,6 +533,69 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(s2 > 0, s1 * s1 / np.where(s2 > 0, s2, 1.0), 0.0)
 
+    def weight_bytes(self, n: int, actions: int) -> int:
+        """Bytes of :meth:`weight_blocks` at ``n`` queries and ``actions`` actions.
+
+        ``8 n m`` for a product with a delta action kernel on the exact path (each
+        action's weights live on its own block of the data: the size of the query
+        Gram); ``8 n M m`` otherwise.
+        """
+        check_is_fitted(self)
+        groups = None if isinstance(self._factor, FeatureCME) else self._factor.groups
+        return 8 * int(n) * self.m * (1 if groups is not None else int(actions))
+
+    def weight_blocks(
+        self, actions, *, gram: np.ndarray | QueryGram, block: int = 512, dtype=np.float64
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The weights β(x, a) at every query, action by action, sample-major.
+
+        For action j: ``(idx, B)`` with ``idx`` the data indices (order of
+        ``transitions_``) the weights can be nonzero on and ``B`` (len(idx), n) the
+        weights there (normalised when ``normalize``), so that
+        ``expect(values)[:, j] == B.T @ values[idx]`` (to rounding).  For a product with
+        a delta action kernel each action's weights are solved in its own block of
+        ``K_Y`` only (``idx`` the transitions that took it; empty when none did) and
+        the blocks together hold ``8 n m`` bytes (:meth:`weight_bytes`), the query
+        Gram's size; queries are solved ``block`` at a time.  No inverse is formed.
+        ``dtype``: of the stored ``B`` (each block is solved and normalised in float64,
+        then stored: ``np.float32`` halves the memory, at a relative 6e-8 per weight).
+        """
+        check_is_fitted(self)
+        qg = gram if isinstance(gram, QueryGram) else QueryGram(np.asarray(gram))
+        acts = as_matrix(actions, "actions", self.transitions_.action_dim)
+        n, M, m = qg.shape[0], acts.shape[0], self.m
+        groups = None if isinstance(self._factor, FeatureCME) else self._factor.groups
+        out: list[tuple[np.ndarray, np.ndarray]] = []
+        if groups is None:
+            Bs = [np.empty((m, n), dtype=dtype) for _ in range(M)]
+            for lo in range(0, n, block):
+                sl = slice(lo, min(n, lo + block))
+                if qg.matrix is not None:
+                    part = QueryGram(qg.matrix[sl])
+                else:
+                    part = QueryGram(None, qg.features[sl], qg.m)
+                W = self.weights(None, acts, gram=part)  # (rows, M, m), public order
+                for j in range(M):
+                    Bs[j][:, sl] = W[:, j, :].T
+            return [(np.arange(m), B) for B in Bs]
+        order = np.arange(m) if self.order_ is None else self.order_
+        for a in acts:
+            hit = np.flatnonzero(np.all(self._group_actions == a, axis=1))
+            if not hit.size:
+                out.append((np.empty(0, dtype=np.int64), np.zeros((0, n), dtype=dtype)))
+                continue
+            g = int(hit[0])
+            cols = groups[g]
+            B = np.empty((cols.stop - cols.start, n), dtype=dtype)
+            for lo in range(0, n, block):
+                sl = slice(lo, min(n, lo + block))
+                part = self._factor.factors[g].solve(qg.matrix[sl, cols].T)
+                if self.normalize:
+                    part /= _safe_denominator(part.sum(axis=0))[None, :]
+                B[:, sl] = part
+            out.append((order[cols], B))
+        return out
+
     def weights(self, states, actions, *, gram: np.ndarray | None = None) -> np.ndarray:
         """CME weights β(x, a) for every query state and action: (n, M, m).
 

@@ -185,9 +185,15 @@ class CPTable:
         idx = self.n_index(n)
         uniq, inv = np.unique(idx, return_inverse=True)
         table = self.rows(uniq)
-        col = np.ceil(np.clip(F, 0.0, 1.0) * self.cells - 1e-9).astype(np.int64)
-        col = np.clip(col, 0, self.cells)
-        return table[inv.reshape(idx.shape)[..., None], col]
+        width = self.cells + 1
+        # flat index into the (rows, cells + 1) table: one take, no 2-D fancy indexing
+        col = np.clip(F, 0.0, 1.0) * self.cells
+        col -= 1e-9
+        np.ceil(col, out=col)
+        np.clip(col, 0, self.cells, out=col)
+        flat = col.astype(np.int64)
+        flat += (inv.reshape(idx.shape) * width)[..., None]
+        return np.take(table.ravel(), flat)
 
 
 _TABLES: dict[tuple[float, float, int], CPTable] = {}
