@@ -19,7 +19,8 @@ upper Clopper–Pearson band around it (:mod:`kdrc.solvers.band`), with
   confidence of the *final* value, not equal to it (see :func:`backup_level`).
 
 The estimated CDF at the thresholds is ``Σ_i β_i 1[v_i < t_j]`` with the signed,
-normalised weights (one embedding solve for all thresholds), clipped to [0, 1]
+normalised weights (from the explicit weights kept per query Gram, one binned pass a
+stage, :func:`binned_cdf`; else one embedding solve for all thresholds), clipped to [0, 1]
 and made nondecreasing; unnormalised weights that sum to less than one
 (``normalize=False``) put the missing mass at the lower bound.  Values are rounded
 down to at most ``levels`` thresholds (every distinct value when there are fewer;
