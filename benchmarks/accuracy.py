@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import time
 from dataclasses import dataclass
@@ -255,7 +256,7 @@ def plot(rows: list[dict], path: Path) -> None:
         ax = axes[col]
         col += 1
         P = np.asarray(r["points"])
-        n = int(round(np.sqrt(P.shape[0])))
+        n = math.isqrt(P.shape[0])
         e = np.asarray(r["error_mean"]).reshape(n, n)
         e = np.where(np.asarray(r["inside"]).reshape(n, n), e, np.nan)
         lim = float(np.nanmax(np.abs(e)))

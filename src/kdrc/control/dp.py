@@ -17,6 +17,7 @@ value at stage N is the terminal value; decisions are taken at stages
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -26,19 +27,80 @@ from kdrc.ambiguity.nominal import Nominal
 from kdrc.control.backup import bellman_step, nominal_q, other_side
 from kdrc.control.result import DPResult, ValueBounds
 from kdrc.core import resources
-from kdrc.core.errors import InputError, ShapeError
+from kdrc.core.errors import InputError, KdrcSupportWarning, ShapeError
 from kdrc.core.problems import CostProblem, Problem, ReachAvoidProblem, SafetyProblem
 from kdrc.core.provenance import run_metadata
 from kdrc.core.validation import as_matrix, check_is_fitted, check_magnitude
 from kdrc.embedding.actions import ActionSupport, check_action_support
 from kdrc.embedding.cme import ConditionalMeanEmbedding
+from kdrc.embedding.gram import QueryGram
 from kdrc.kernels.base import Delta, row_blocks
 
-__all__ = ["DEFAULT_CACHE_BYTES", "DPResult", "solve"]
+__all__ = ["DEFAULT_CACHE_BYTES", "MIN_EFFECTIVE_SAMPLES", "DPResult", "solve"]
 
 #: Largest query Gram matrix kept in memory across stages (bytes); larger
 #: query sets are evaluated block by block at every stage instead.
 DEFAULT_CACHE_BYTES = 1536 * 2**20
+
+#: Output points whose weights' Kish effective sample size (the smallest over the
+#: problem's actions) is below this get a :class:`~kdrc.core.errors.KdrcSupportWarning`.
+#: Measured (docs/accuracy.md): on the paper's TCL example (m = 7000, 35 points on
+#: [18, 23]) it is 120-150 at the edges of S and 300-390 inside; 1 °C outside the
+#: data it is 1.2-2.6; on the double integrator (m = 10⁴) 8.8 at the corners of the
+#: data box and 1.1-3.5 at 0.2-0.5 outside it.
+MIN_EFFECTIVE_SAMPLES = 5.0
+
+#: At most this many output points are checked (an even subsample beyond it).
+MAX_SUPPORT_POINTS = 4096
+
+
+def _check_support(problem, cme, P: np.ndarray, gram) -> dict | None:
+    """Warn once when output points lie outside the data's support (low effective sample
+    size of their weights, :data:`MIN_EFFECTIVE_SAMPLES`); the summary for the metadata.
+
+    Only points whose value depends on the data are checked (inside S for safety, in
+    S∖T for reach-avoid, every point for a cost).  ``gram`` is the query Gram of
+    ``P``'s rows, or None to build it.
+    """
+    if P.shape[0] == 0:
+        return None
+    live = problem.continues(problem.terms(P))
+    idx = np.arange(P.shape[0]) if live is None else np.flatnonzero(live)
+    if idx.size == 0:
+        return None
+    checked = idx
+    if idx.size > MAX_SUPPORT_POINTS:
+        checked = idx[np.linspace(0, idx.size - 1, MAX_SUPPORT_POINTS).round().astype(int)]
+    sub = None
+    if gram is not None and gram.matrix is not None:
+        sub = gram.matrix[checked]
+    elif gram is not None:
+        sub = QueryGram(None, gram.features[checked], cme.m)
+    with np.errstate(all="ignore"):
+        ess = cme.effective_sample_size(P[checked], problem.action_array, gram=sub).min(axis=1)
+    low = np.flatnonzero(ess < MIN_EFFECTIVE_SAMPLES)
+    summary = {
+        "threshold": MIN_EFFECTIVE_SAMPLES,
+        "checked_points": int(checked.size),
+        "below_threshold": int(low.size),
+        "min_effective_samples": float(ess.min()),
+    }
+    if low.size:
+        worst = low[np.argsort(ess[low])[:3]]
+        pts = "; ".join(
+            f"{np.array2string(P[checked[i]], precision=4, separator=', ')} (ESS {ess[i]:.2g})"
+            for i in worst
+        )
+        sampled = "" if checked.size == idx.size else f" (an even sample of {idx.size})"
+        warnings.warn(
+            f"{low.size} of {checked.size} output points{sampled} rest on too few data: the "
+            f"effective sample size of their weights is below {MIN_EFFECTIVE_SAMPLES:g} "
+            "transitions (outside the data's support, or data too sparse there), so their "
+            f"values extrapolate; worst: {pts}",
+            KdrcSupportWarning,
+            stacklevel=3,
+        )
+    return summary
 
 
 def _check_compatible(
@@ -149,6 +211,18 @@ def solve(
         The value arrays and query Gram would need more memory than is available
         (:mod:`kdrc.core.resources`); refused before they are allocated.  A long
         solve gets a :class:`~kdrc.core.errors.KdrcResourceWarning`.
+
+    Warns
+    -----
+    KdrcSupportWarning
+        Once per solve, when output points whose value depends on the data (inside S
+        for safety, in S∖T for reach-avoid, all for a cost) have weights whose Kish
+        effective sample size ``(Σβ)²/Σβ²`` (the smallest over the actions,
+        :meth:`~kdrc.embedding.cme.ConditionalMeanEmbedding.effective_sample_size`) is
+        below :data:`MIN_EFFECTIVE_SAMPLES`: they lie outside the data's support (or
+        the data are too sparse there).  The message gives the count and the three
+        worst points; ``metadata["state_support"]`` records the numbers.  At most
+        :data:`MAX_SUPPORT_POINTS` points are checked (an even subsample beyond).
     """
     t0 = time.perf_counter()
     if not isinstance(problem, SafetyProblem | ReachAvoidProblem | CostProblem):
@@ -229,6 +303,15 @@ def solve(
                 progress(N - k, N)
     finally:
         bound.release()
+    out_gram = None
+    if cache is not None:
+        rows = slice(m, m + G)
+        out_gram = (
+            QueryGram(cache.matrix[rows])
+            if cache.matrix is not None
+            else QueryGram(None, cache.features[rows], m)
+        )
+    support_summary = _check_support(problem, cme, P, out_gram)
     return DPResult(
         problem=problem,
         ambiguity=ambiguity,
@@ -255,5 +338,7 @@ def solve(
             **run_metadata(),
             "solve_seconds": round(time.perf_counter() - t0, 6),
             "action_kernel": {**cme.action_summary(), "support": support.to_dict()},
+            "length_scales": cme.length_scales(),
+            "state_support": support_summary,
         },
     )

@@ -52,3 +52,10 @@ class KdrcResourceWarning(KdrcWarning):
 
     Not a subclass of the built-in ``ResourceWarning``, which Python hides by default.
     """
+
+
+class KdrcSupportWarning(KdrcWarning):
+    """Output points lie outside the data's support: their weights' effective sample size
+    is below a threshold (see :func:`kdrc.solve` and
+    :data:`kdrc.control.dp.MIN_EFFECTIVE_SAMPLES`), so their values rest on very few
+    transitions and extrapolate."""

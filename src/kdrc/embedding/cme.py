@@ -258,6 +258,36 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
             "rule": self.action_rule_,
         }
 
+    def length_scales(self) -> dict:
+        """The fitted kernels' length scales per dimension, in a JSON form.
+
+        ``{"state": ..., "output": ..., "action": ..., "regularization": λ,
+        "convention": ...}``: ``state`` is the state kernel inside ``k_Y`` (after any
+        bandwidth selection), ``output`` the output kernel ``k_X`` (the RKHS of the
+        ambiguity sets), ``action`` the action kernel.  Each is ``{"kernel": name,
+        "length_scale": [one per dimension] or None}`` (None for a delta kernel or one
+        without a length scale; a Gaussian's is ``1 / sqrt(2 γ)``).  Recorded in a
+        result's ``metadata["length_scales"]``.
+        """
+        check_is_fitted(self)
+        tr = self.transitions_
+
+        def one(kernel: Kernel, dim: int) -> dict:
+            ls = length_scale_of(kernel)
+            if ls is not None:
+                arr = np.broadcast_to(np.asarray(ls, dtype=float).reshape(-1), (dim,))
+                ls = [float(v) for v in arr]
+            return {"kernel": kernel_name(kernel), "length_scale": ls}
+
+        return {
+            "state": one(self.kernel_.state, tr.state_dim),
+            "output": one(self.output_kernel_, tr.state_dim),
+            "action": one(self.kernel_.action, tr.action_dim),
+            "combine": self.kernel_.combine,
+            "regularization": float(self.regularization_),
+            "convention": self.convention,
+        }
+
     def _fit(self, transitions: Transitions, actions: np.ndarray | None = None) -> None:
         self._validate_params()
         if not isinstance(transitions, Transitions):
@@ -519,6 +549,66 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
             out[..., self.order_] = B
             B = out
         return B
+
+    def effective_sample_size(
+        self, states, actions, *, gram: np.ndarray | QueryGram | None = None, block: int = 256
+    ) -> np.ndarray:
+        """Kish effective sample size of the weights, ``(Σ_i β_i)² / Σ_i β_i²``: (n, M).
+
+        The number of transitions the estimate at ``(x, a)`` effectively averages
+        (m for equal weights, 1 for a single transition; below 1 when negative
+        weights cancel).  Far from the data the weights concentrate on the few
+        nearest transitions and it falls towards 1 (see :func:`kdrc.solve`, which
+        warns below :data:`kdrc.control.dp.MIN_EFFECTIVE_SAMPLES`).  Computed
+        ``block`` states at a time; for a product kernel with a delta action kernel
+        only the block of the transitions that took each action is solved.
+
+        Parameters
+        ----------
+        states : (n, d) array
+            Query states (or give ``gram``, their :meth:`query_gram`).
+        actions : (M, p) array
+        gram : array or QueryGram, optional
+
+        Returns
+        -------
+        (n, M) array
+        """
+        check_is_fitted(self)
+        acts = as_matrix(actions, "actions", self.transitions_.action_dim)
+        if gram is None:
+            gram = self.query_gram(states)
+        groups = None if isinstance(self._factor, FeatureCME) else self._factor.groups
+        mat = None
+        if not isinstance(self._factor, FeatureCME):
+            mat = gram.matrix if isinstance(gram, QueryGram) else np.asarray(gram)
+        n = mat.shape[0] if mat is not None else gram.features.shape[0]
+        out = np.empty((n, acts.shape[0]))
+        for s in range(0, n, block):
+            sl = slice(s, min(s + block, n))
+            if groups is not None:
+                for j, a in enumerate(acts):
+                    hit = np.flatnonzero(np.all(self._group_actions == a, axis=1))
+                    if not hit.size:
+                        out[sl, j] = 0.0
+                        continue
+                    g = int(hit[0])
+                    B = self._factor.factors[g].solve(mat[sl, groups[g]].T)  # (m_g, b)
+                    out[sl, j] = _kish(B.T)
+                continue
+            if mat is None:
+                qg = QueryGram(None, gram.features[sl], self.m)
+                B = self.weights(None, acts, gram=qg)
+            else:
+                B = self.weights(None, acts, gram=mat[sl])
+            out[sl] = _kish(B)
+        return out
+
+
+def _kish(B: np.ndarray) -> np.ndarray:
+    """``(Σ β)² / Σ β²`` over the last axis (0 where every weight is 0)."""
+    sq = np.sum(B * B, axis=-1)
+    return np.where(sq > 0, np.sum(B, axis=-1) ** 2 / np.where(sq > 0, sq, 1.0), 0.0)
 
 
 def _safe_denominator(s: np.ndarray) -> np.ndarray:
