@@ -42,8 +42,8 @@ __all__ = ["DEFAULT_CACHE_BYTES", "MIN_EFFECTIVE_SAMPLES", "DPResult", "solve"]
 #: query sets are evaluated block by block at every stage instead.
 DEFAULT_CACHE_BYTES = 1536 * 2**20
 
-#: Output points whose weights' Kish effective sample size (the smallest over the
-#: problem's actions) is below this get a :class:`~kdrc.core.errors.KdrcSupportWarning`.
+#: Output points whose weights' Kish effective sample size (of the action the
+#: stage-0 policy takes there) is below this get a :class:`~kdrc.core.errors.KdrcSupportWarning`.
 #: Measured (docs/accuracy.md): on the paper's TCL example (m = 7000, 35 points on
 #: [18, 23]) it is 120-150 at the edges of S and 300-390 inside; 1 °C outside the
 #: data it is 1.2-2.6; on the double integrator (m = 10⁴) 8.8 at the corners of the
@@ -54,15 +54,17 @@ MIN_EFFECTIVE_SAMPLES = 5.0
 MAX_SUPPORT_POINTS = 4096
 
 
-def _check_support(problem, cme, P: np.ndarray, gram) -> dict | None:
+def _check_support(problem, cme, P: np.ndarray, gram, chosen) -> dict | None:
     """Warn once when output points lie outside the data's support (low effective sample
     size of their weights, :data:`MIN_EFFECTIVE_SAMPLES`); the summary for the metadata.
 
-    Only points whose value depends on the data are checked (inside S for safety, in
-    S∖T for reach-avoid, every point for a cost).  ``gram`` is the query Gram of
-    ``P``'s rows, or None to build it.
+    The weights are those of the action the stage-0 policy takes at each point
+    (``chosen``, an index per point, of the first radius): the stage-0 value is
+    computed from them.  Only points whose value depends on the data are checked
+    (inside S for safety, in S∖T for reach-avoid, every point for a cost).  ``gram`` is
+    the query Gram of ``P``'s rows, or None to build it.
     """
-    if P.shape[0] == 0:
+    if P.shape[0] == 0 or chosen is None:
         return None
     live = problem.continues(problem.terms(P))
     idx = np.arange(P.shape[0]) if live is None else np.flatnonzero(live)
@@ -77,7 +79,8 @@ def _check_support(problem, cme, P: np.ndarray, gram) -> dict | None:
     elif gram is not None:
         sub = QueryGram(None, gram.features[checked], cme.m)
     with np.errstate(all="ignore"):
-        ess = cme.effective_sample_size(P[checked], problem.action_array, gram=sub).min(axis=1)
+        ess_all = cme.effective_sample_size(P[checked], problem.action_array, gram=sub)
+    ess = ess_all[np.arange(checked.size), np.asarray(chosen)[checked]]
     low = np.flatnonzero(ess < MIN_EFFECTIVE_SAMPLES)
     summary = {
         "threshold": MIN_EFFECTIVE_SAMPLES,
@@ -217,7 +220,7 @@ def solve(
     KdrcSupportWarning
         Once per solve, when output points whose value depends on the data (inside S
         for safety, in S∖T for reach-avoid, all for a cost) have weights whose Kish
-        effective sample size ``(Σβ)²/Σβ²`` (the smallest over the actions,
+        effective sample size ``(Σβ)²/Σβ²`` (of the action the stage-0 policy takes,
         :meth:`~kdrc.embedding.cme.ConditionalMeanEmbedding.effective_sample_size`) is
         below :data:`MIN_EFFECTIVE_SAMPLES`: they lie outside the data's support (or
         the data are too sparse there).  The message gives the count and the three
@@ -311,7 +314,7 @@ def solve(
             if cache.matrix is not None
             else QueryGram(None, cache.features[rows], m)
         )
-    support_summary = _check_support(problem, cme, P, out_gram)
+    support_summary = _check_support(problem, cme, P, out_gram, pol[0, :, 0] if N else None)
     return DPResult(
         problem=problem,
         ambiguity=ambiguity,
