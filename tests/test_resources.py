@@ -320,5 +320,7 @@ def test_cli_small_solve_is_not_warned(data):
     problem.write_text(EXAMPLE.replace("horizon = 18", "horizon = 3"))
     res = _cli("solve", problem, "--out", data / "small")
     assert res.exit_code == 0, res.output
-    assert "warning" not in res.stderr
+    # 60 transitions: the support warning (few effective data) is due, no resource warning
+    lines = [x for x in res.stderr.splitlines() if "warning" in x]
+    assert all("rest on too few data" in x for x in lines), res.stderr
     assert (data / "small" / "result.npz").exists()
