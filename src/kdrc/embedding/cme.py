@@ -663,9 +663,10 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
         (m for equal weights, 1 for a single transition; below 1 when negative
         weights cancel).  Far from the data the weights concentrate on the few
         nearest transitions and it falls towards 1 (see :func:`kdrc.solve`, which
-        warns below :data:`kdrc.control.dp.MIN_EFFECTIVE_SAMPLES`).  Computed
-        ``block`` states at a time; for a product kernel with a delta action kernel
-        only the block of the transitions that took each action is solved.
+        warns below :data:`kdrc.control.dp.MIN_EFFECTIVE_SAMPLES`).  It is
+        :meth:`effective_sizes` at these states: ``block`` states at a time, and for a
+        product kernel with a delta action kernel only the block of the transitions
+        that took each action is solved.
 
         Parameters
         ----------
@@ -679,40 +680,9 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
         (n, M) array
         """
         check_is_fitted(self)
-        acts = as_matrix(actions, "actions", self.transitions_.action_dim)
         if gram is None:
             gram = self.query_gram(states)
-        groups = None if isinstance(self._factor, FeatureCME) else self._factor.groups
-        mat = None
-        if not isinstance(self._factor, FeatureCME):
-            mat = gram.matrix if isinstance(gram, QueryGram) else np.asarray(gram)
-        n = mat.shape[0] if mat is not None else gram.features.shape[0]
-        out = np.empty((n, acts.shape[0]))
-        for s in range(0, n, block):
-            sl = slice(s, min(s + block, n))
-            if groups is not None:
-                for j, a in enumerate(acts):
-                    hit = np.flatnonzero(np.all(self._group_actions == a, axis=1))
-                    if not hit.size:
-                        out[sl, j] = 0.0
-                        continue
-                    g = int(hit[0])
-                    B = self._factor.factors[g].solve(mat[sl, groups[g]].T)  # (m_g, b)
-                    out[sl, j] = _kish(B.T)
-                continue
-            if mat is None:
-                qg = QueryGram(None, gram.features[sl], self.m)
-                B = self.weights(None, acts, gram=qg)
-            else:
-                B = self.weights(None, acts, gram=mat[sl])
-            out[sl] = _kish(B)
-        return out
-
-
-def _kish(B: np.ndarray) -> np.ndarray:
-    """``(Σ β)² / Σ β²`` over the last axis (0 where every weight is 0)."""
-    sq = np.sum(B * B, axis=-1)
-    return np.where(sq > 0, np.sum(B, axis=-1) ** 2 / np.where(sq > 0, sq, 1.0), 0.0)
+        return self.effective_sizes(actions, gram=gram, block=block)
 
 
 def _safe_denominator(s: np.ndarray) -> np.ndarray:
