@@ -29,7 +29,7 @@ from kdrc.core.problems import CostProblem
 from kdrc.core.sources import require, space_kind
 from kdrc.core.transitions import Transitions
 from kdrc.reference._common import _check_problem_dims, _kind
-from kdrc.reference.montecarlo import _wilson, _z
+from kdrc.reference.montecarlo import _interval, _z
 
 __all__ = ["Rollouts", "collect", "make_env", "rollout"]
 
@@ -358,14 +358,7 @@ def rollout(
         ok = outcomes[np.isfinite(outcomes)]
         decided = int(ok.size)
         if decided:
-            z = _z(confidence)
-            est = float(ok.mean())
-            if kind == "cost":
-                se = float(ok.std(ddof=1) / np.sqrt(decided)) if decided > 1 else np.inf
-                lo, hi = est - z * se, est + z * se
-            else:
-                lo_a, hi_a = _wilson(np.array([ok.sum()]), decided, z)
-                lo, hi = float(lo_a[0]), float(hi_a[0])
+            est, lo, hi, _ = (float(v[0]) for v in _interval(ok[None, :], kind, _z(confidence)))
     return Rollouts(
         returns=returns,
         lengths=lengths,

@@ -75,6 +75,23 @@ def _wilson(successes: np.ndarray, n: int, z: float) -> tuple[np.ndarray, np.nda
     return lo, hi
 
 
+def _interval(outcomes: np.ndarray, kind: str, z: float):
+    """Estimate, interval and standard error of each row's mean outcome.
+
+    ``outcomes`` (k, n): n outcomes per row.  Cost: the mean ± z standard errors
+    (infinite with a single outcome); safety and reach-avoid: the Wilson interval of
+    the share of successes.  Returns ``(estimate, lower, upper, std_error)``, (k,) each.
+    """
+    n = outcomes.shape[1]
+    est = outcomes.mean(axis=1)
+    if kind == "cost":
+        sd = outcomes.std(axis=1, ddof=1) if n > 1 else np.full(est.shape, np.inf)
+        se = sd / np.sqrt(n)
+        return est, est - z * se, est + z * se, se
+    lo, hi = _wilson(outcomes.sum(axis=1), n, z)
+    return est, lo, hi, np.sqrt(est * (1.0 - est) / n)
+
+
 def monte_carlo(
     system,
     problem: SafetyProblem | ReachAvoidProblem | CostProblem,
@@ -184,15 +201,7 @@ def monte_carlo(
             X = advance(X, act(k, X))
         outcome[s : s + res.shape[0]] = res
 
-    out = outcome.reshape(n0, rollouts)
-    est = out.mean(axis=1)
-    if kind == "cost":
-        sd = out.std(axis=1, ddof=1)
-        se = sd / np.sqrt(rollouts)
-        lo, hi = est - z * se, est + z * se
-    else:
-        se = np.sqrt(est * (1.0 - est) / rollouts)
-        lo, hi = _wilson(out.sum(axis=1), rollouts, z)
+    est, lo, hi, se = _interval(outcome.reshape(n0, rollouts), kind, z)
     return MonteCarloResult(
         kind=kind,
         horizon=N,
