@@ -169,3 +169,13 @@ def test_table_csv_writes_nan_as_empty_and_floats_exactly(tmp_path):
 def test_sha256(tmp_path):
     p = _write(tmp_path, GOOD)
     assert file_sha256(p) == hashlib.sha256(GOOD.encode()).hexdigest()
+
+
+@pytest.mark.parametrize("bad", [5, [], [""], ["temp", 3]])
+def test_column_names_that_are_not_names_are_a_data_error(tmp_path, bad):
+    # a number (not iterable) once escaped as a TypeError; every shape of non-names is
+    # one DataError naming which columns were asked for
+    path = tmp_path / "d.csv"
+    path.write_text("temp,on,temp_next\n20,0,20.1\n21,1,20.9\n")
+    with pytest.raises(DataError, match=r"^state columns: give one or more column names"):
+        read_transitions(path, bad, ["on"], ["temp_next"])

@@ -49,15 +49,23 @@ def require(module: str, extra: str, what: str) -> Any:
         ) from None
 
 
-def _names(value, what: str) -> tuple[str, ...]:
+def column_names(
+    value, what: str, *, error: type[Exception] = InputError, strings: bool = False
+) -> tuple:
+    """One or more column names (a single name is a one-name tuple).
+
+    ``strings``: each name must be a non-empty string (files have text headers; a
+    DataFrame's columns may be any label).  Anything else raises ``error`` naming
+    ``what``.
+    """
     if isinstance(value, str):
         value = [value]
     try:
         names = tuple(value)
     except TypeError:
-        raise InputError(f"{what}: give one or more column names, got {value!r}") from None
-    if not names:
-        raise InputError(f"{what}: give one or more column names, got {value!r}")
+        names = ()
+    if not names or (strings and not all(isinstance(n, str) and n for n in names)):
+        raise error(f"{what}: give one or more column names, got {value!r}")
     return names
 
 
@@ -81,9 +89,9 @@ def frame_arrays(
     if columns is None or not hasattr(df, "__getitem__"):
         raise InputError(f"expected a pandas DataFrame, got {type(df).__name__}")
     pd = require("pandas", "pandas", "Transitions.from_dataframe")
-    st = _names(state, "state columns")
-    ac = _names(action, "action columns")
-    nx = _names(next_state, "next-state columns")
+    st = column_names(state, "state columns")
+    ac = column_names(action, "action columns")
+    nx = column_names(next_state, "next-state columns")
     if len(st) != len(nx):
         raise InputError(
             f"{len(st)} state column(s) {list(st)} but {len(nx)} next-state column(s) {list(nx)}"

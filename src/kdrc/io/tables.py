@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from kdrc.core.errors import DataError, KdrcError, ResultError
+from kdrc.core.sources import column_names
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import MAX_MAGNITUDE, check_spread
 
@@ -55,12 +56,7 @@ __all__ = [
 
 
 def _names(value, what: str) -> tuple[str, ...]:
-    if isinstance(value, str):
-        value = [value]
-    names = tuple(value)
-    if not names or not all(isinstance(n, str) and n for n in names):
-        raise DataError(f"{what}: give one or more column names, got {value!r}")
-    return names
+    return column_names(value, what, error=DataError, strings=True)
 
 
 def read_transitions(
