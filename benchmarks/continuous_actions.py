@@ -1,6 +1,6 @@
 """Continuous actions: accuracy of the defaults against the exact ground truth, and speed.
 
-Accuracy.  The TCL with a continuous heater power (``kdrc.SYSTEMS["tcl-power"]``): m
+Accuracy.  The TCL with a continuous cooling power (``kdrc.SYSTEMS["tcl-power"]``): m
 transitions with states uniform on [19, 22] and the power u uniform on [0, 1], the
 safety problem of the paper (S = [19, 22], 18 transitions) with the 5 power levels
 {0, 0.25, 0.5, 0.75, 1}, values on 35 points of [18, 23].  For each data seed the

@@ -26,7 +26,7 @@ import typer
 #: registry's.
 SYSTEM_HELP = {
     "tcl": "thermostatically controlled load of the paper (1-D, a in {0, 1}), columns temp, on",
-    "tcl-power": "the TCL with a continuous heater power (1-D, a in [0, 1]), columns temp, power",
+    "tcl-power": "the TCL with a continuous cooling power (1-D, a in [0, 1]), columns temp, power",
     "double-integrator": "sampled double integrator (position, velocity), a in {-1, 0, 1}, "
     "columns pos, vel, acc",
     "cwh": "planar Clohessy-Wiltshire-Hill relative dynamics (x, y, vx, vy), 5 thrusts, "

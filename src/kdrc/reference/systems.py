@@ -138,7 +138,7 @@ class TCL(_AdditiveNoise):
 
 @dataclass(frozen=True, eq=False)
 class PowerTCL(TCL):
-    """The TCL with a continuous heater power: ``a = u`` in [0, 1] (the fraction of P).
+    """The TCL with a continuous cooling power: ``a = u`` in [0, 1] (the fraction of P).
 
     The dynamics are the paper's TCL (:class:`TCL`; its drift is linear in the action),
     but the action is a continuous power level: every action is checked to lie in
@@ -597,22 +597,25 @@ class SystemSpec:
             ) from exc
 
 
+#: The parameters of the TCL's factory (``_make_tcl``), shared by ``tcl`` and ``tcl-power``.
+_TCL_PARAMETERS = {
+    "noise_sd": "normal(0, sd) noise instead of the authors' truncated normal",
+    "noise_uniform": "uniform(-W, W) noise instead of the authors'",
+    "R": "thermal resistance, °C/kW (2)",
+    "C": "thermal capacitance, kWh/°C (2)",
+    "theta": "ambient temperature, °C (32)",
+    "h": "sampling period, hours (5/60)",
+    "P": "power, kW (14)",
+    "eta": "efficiency (0.7)",
+}
+
 #: Built-in systems by name: ``SYSTEMS[name](**params)`` builds one.
 SYSTEMS: dict[str, SystemSpec] = {
     "tcl": SystemSpec(
         name="tcl",
         factory=_make_tcl,
         description="thermostatically controlled load of the paper (1-D, a in {0, 1})",
-        parameters={
-            "noise_sd": "normal(0, sd) noise instead of the authors' truncated normal",
-            "noise_uniform": "uniform(-W, W) noise instead of the authors'",
-            "R": "thermal resistance, °C/kW (2)",
-            "C": "thermal capacitance, kWh/°C (2)",
-            "theta": "ambient temperature, °C (32)",
-            "h": "sampling period, hours (5/60)",
-            "P": "power, kW (14)",
-            "eta": "efficiency (0.7)",
-        },
+        parameters=_TCL_PARAMETERS,
         state_names=("temp",),
         action_names=("on",),
         lower=(19.0,),
@@ -622,16 +625,10 @@ SYSTEMS: dict[str, SystemSpec] = {
     "tcl-power": SystemSpec(
         name="tcl-power",
         factory=functools.partial(_make_tcl, cls=PowerTCL),
-        description="the TCL with a continuous heater power (1-D, a in [0, 1])",
+        description="the TCL with a continuous cooling power (1-D, a in [0, 1])",
         parameters={
-            "noise_sd": "normal(0, sd) noise instead of the authors' truncated normal",
-            "noise_uniform": "uniform(-W, W) noise instead of the authors'",
-            "R": "thermal resistance, °C/kW (2)",
-            "C": "thermal capacitance, kWh/°C (2)",
-            "theta": "ambient temperature, °C (32)",
-            "h": "sampling period, hours (5/60)",
+            **_TCL_PARAMETERS,
             "P": "power at a = 1, kW (14)",
-            "eta": "efficiency (0.7)",
             "actions": "the power levels a problem uses ((0, 0.25, 0.5, 0.75, 1))",
         },
         state_names=("temp",),
