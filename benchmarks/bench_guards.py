@@ -53,28 +53,15 @@ def _accepted(config_path: Path, limit: str) -> tuple[bool, str, float, float]:
     os.environ[resources.MEMORY_ENV] = limit
     config = load_config(config_path)
     tr = config.load_data()
-    seen: list = []
-    real = resources.check
-
-    def spy(needs, **kw):
-        if not seen:  # the first is the solve's check; a later one asks about a fallback
-            seen.extend(needs)
-        return real(needs, **kw)
-
     warnings.simplefilter("ignore", KdrcResourceWarning)  # the run's own warnings
     try:
         config.check_resources()  # the grid alone (counted below), before the data
+        points = config.grid().shape[0]
+        cme, ambiguity = config.build_embedding(tr), config.build_ambiguity()
+        actions = config.build_problem().action_array
+        seen = _check_resources(config, tr, cme, points, ambiguity, actions, writes=True)
     except ResourceError as exc:
         return False, str(exc), 0.0, 0.0
-    points = config.grid().shape[0]  # (builds the grid: checked, before the spy)
-    cme, ambiguity = config.build_embedding(tr), config.build_ambiguity()
-    resources.check = spy
-    try:
-        _check_resources(config, tr, cme, points, ambiguity, writes=True)
-    except ResourceError as exc:
-        return False, str(exc), 0.0, 0.0
-    finally:
-        resources.check = real
     # the grid's own array is counted by Config.check_resources; it coexists
     grid = resources.grid_bytes(points, tr.state_dim)
     return True, "", sum(n.bytes for n in seen) + grid, sum(n.time for n in seen)

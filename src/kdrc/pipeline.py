@@ -135,8 +135,9 @@ def _check_resources(
     actions=None,
     *,
     writes: bool = False,
-) -> None:
-    """Refuse (or warn about) the fit and the DP before fitting (:mod:`kdrc.core.resources`).
+) -> list[resources.Need]:
+    """Refuse (or warn about) the fit and the DP before fitting (:mod:`kdrc.core.resources`);
+    return the needs checked (the fit, the DP and, with ``writes``, the writing).
 
     The Gram blocks are the data's distinct actions when the kernel is a product with a
     delta action kernel (the default), else one block of m.  On the exact ``"auto"`` path
@@ -230,3 +231,4 @@ def _check_resources(
                 KdrcResourceWarning,
                 stacklevel=3,
             )
+    return needs

@@ -155,32 +155,22 @@ def _check_resources(problem, cme, bound, G: int, E: int, ambiguity, cache_bytes
     rank = cme.rank_
     width = cme.query_bytes(1) // 8
     blocked = k.combine == "product" and isinstance(k.action, Delta)
+    m, M, R = cme.transitions_.m, problem.action_array.shape[0], len(bound.radii)
+    sizes = dict(m=m, queries=m + G + E, actions=M)
     need = resources.dp_need(
-        cme.transitions_.m,
+        m,
         G,
         problem.horizon,
-        problem.action_array.shape[0],
-        len(bound.radii),
+        M,
+        R,
         extra=E,
         width=width,
         robust=not isinstance(ambiguity, Nominal),
         other_side=bool(bound.keeps_other_side),
-        worst_case_flops=stage_flops(
-            ambiguity,
-            m=cme.transitions_.m,
-            queries=cme.transitions_.m + G + E,
-            actions=problem.action_array.shape[0],
-            radii=len(bound.radii),
-        ),
-        worst_case_bytes=stage_bytes(
-            ambiguity,
-            m=cme.transitions_.m,
-            queries=cme.transitions_.m + G + E,
-            actions=problem.action_array.shape[0],
-            blocked=blocked and width == cme.transitions_.m,
-        ),
+        worst_case_flops=stage_flops(ambiguity, radii=R, **sizes),
+        worst_case_bytes=stage_bytes(ambiguity, blocked=blocked and width == m, **sizes),
         blocked=blocked,
-        solve_flops=None if rank is None else 4.0 * cme.transitions_.m * rank,
+        solve_flops=None if rank is None else 4.0 * m * rank,
         cache_bytes=cache_bytes,
     )
     resources.check([need], stacklevel=3)

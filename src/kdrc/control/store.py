@@ -161,8 +161,6 @@ def values_csv_chunks(result) -> Iterator[str]:
     R, N1, G = result.values.shape
     P = np.asarray(result.points).reshape(G, -1)
     points = [",".join(c) for c in zip(*(_cells(P[:, j]) for j in range(P.shape[1])), strict=True)]
-    if G and not P.shape[1]:
-        points = [""] * G
     actions = [",".join(_cells(row)) for row in acts]
     empty = "," * max(acts.shape[1] - 1, 0)
     radii = _cells(np.asarray(result.radii, dtype=float))
