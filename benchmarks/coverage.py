@@ -97,7 +97,7 @@ def frontier(paths: list[str], out: str) -> None:
                     s=90 if mk == "*" else 40,
                     zorder=3,
                 )
-            if base == "calibrated":
+            if "@" in row["method"]:
                 axes[1].annotate(
                     row["method"].split("@")[1],
                     (row["ratio"], row["coverage"]),
@@ -167,13 +167,18 @@ def methods(
     out: dict[str, object] = {"nominal": kdrc.Nominal()}
     for c in confidences or (confidence,):
         out[f"calibrated@{c}"] = kdrc.Calibrated(confidence=c)
-    common = dict(radii="auto", confidence=confidence, replicates=replicates, seed=seed)
-    out["mmd-ball"] = kdrc.MMDBall(**common)
-    if "mmd-support" in AMBIGUITY_SETS:
-        support = None
-        if support_grid > 0:
-            support = np.linspace(18.0, 23.0, support_grid)[:, None]
-        out["mmd-support"] = AMBIGUITY_SETS["mmd-support"](support=support, **common)
+    # the MMD sets at the bootstrap radius of each confidence (the frontier's points);
+    # a single confidence keeps the plain names of earlier runs
+    levels = confidences or (confidence,)
+    for c in levels:
+        tag = f"@{c}" if confidences else ""
+        common = dict(radii="auto", confidence=c, replicates=replicates, seed=seed)
+        out[f"mmd-ball{tag}"] = kdrc.MMDBall(**common)
+        if "mmd-support" in AMBIGUITY_SETS:
+            support = None
+            if support_grid > 0:
+                support = np.linspace(18.0, 23.0, support_grid)[:, None]
+            out[f"mmd-support{tag}"] = AMBIGUITY_SETS["mmd-support"](support=support, **common)
     if "moment" in AMBIGUITY_SETS:
         out["moment (b=0.1, c=1.5)"] = AMBIGUITY_SETS["moment"](b=0.1, c=1.5)
         if system is not None:

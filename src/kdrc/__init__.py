@@ -36,7 +36,6 @@ _EXPORTS: dict[str, str] = {
             "NotFittedError",
             "NumericalError",
             "ResourceError",
-            "ResourceError",
             "ResultError",
             "ShapeError",
         ),
