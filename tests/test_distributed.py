@@ -145,6 +145,9 @@ def test_blockwise_evaluation_is_identical_and_shares_one_model(client, solved, 
     assert np.allclose(on_dask.values, solved.value(queries), rtol=0, atol=1e-12)
     assert np.array_equal(on_dask.policy(1), solved.policy(0, queries, radius_index=1))
     # each worker received the fitted model once, and all its blocks used that one copy
+    # (the clusters kdrc starts run no active memory manager: its ReduceReplicas policy
+    # would drop the broadcast copies, and a worker would fetch the model again)
+    assert not client.amm.running()
     blocks = 0
     for w in after:
         assert after[w]["fits"] == before[w]["fits"]

@@ -101,16 +101,23 @@ def connect(
         if int(n_workers) < 1 or int(threads_per_worker) < 1:
             raise InputError("n_workers and threads_per_worker must be >= 1")
         try:
-            cluster = distributed.LocalCluster(
-                n_workers=int(n_workers),
-                threads_per_worker=int(threads_per_worker),
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=":0",  # no fixed port: several clusters may run at once
-                scheduler_kwargs={"dashboard": False},
-                env=dict(BLAS_ENV),
-                silence_logs=logging.ERROR,
-            )
+            # The active memory manager's ReduceReplicas policy drops the replicas that
+            # ``scatter(broadcast=True)`` made (dask/distributed#8657), and a worker whose
+            # copy was dropped fetches and deserialises the shared model again: off for the
+            # clusters started here (a user's own cluster keeps its configuration).
+            import dask  # present wherever distributed is
+
+            with dask.config.set({"distributed.scheduler.active-memory-manager.start": False}):
+                cluster = distributed.LocalCluster(
+                    n_workers=int(n_workers),
+                    threads_per_worker=int(threads_per_worker),
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=":0",  # no fixed port: several clusters may run at once
+                    scheduler_kwargs={"dashboard": False},
+                    env=dict(BLAS_ENV),
+                    silence_logs=logging.ERROR,
+                )
         except (RuntimeError, OSError) as exc:
             raise KdrcError(
                 f"could not start a dask LocalCluster ({exc}); its workers are spawned "
