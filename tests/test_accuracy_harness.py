@@ -72,3 +72,30 @@ def test_harness_reduced_run(tmp_path):
     assert row["per_dataset_signed"][0] == pytest.approx(err.mean())
     assert 0 < row["mae_mean"] < 0.08
     assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def test_cwh_harness_reports_the_estimate_against_its_policys_monte_carlo():
+    """benchmarks/accuracy_cwh.py at a toy size: its figures are consistent with each
+    other (the signed error is the mean estimate minus the mean Monte Carlo value of the
+    returned policy; |signed| ≤ MAE ≤ max; the optimism shares are fractions)."""
+    cwh = pytest.importorskip("accuracy_cwh")
+    (run,) = cwh.main(
+        [
+            "--samples",
+            "250",
+            "--datasets",
+            "1",
+            "--horizon",
+            "3",
+            "--points",
+            "4",
+            "--rollouts",
+            "40",
+            "--seed0",
+            "7",
+        ]
+    )
+    assert 0.0 <= abs(run["signed"]) <= run["mae"] <= run["max_abs"] <= 1.0
+    assert 0.0 <= run["above_interval"] + run["below_interval"] <= 1.0
+    assert run["signed"] == pytest.approx(run["mean_estimate"] - run["mean_mc"], abs=1e-12)
+    assert run["mc_halfwidth"] > 0.0
