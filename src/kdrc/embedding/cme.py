@@ -42,6 +42,7 @@ from kdrc.embedding.selection import (
     DEFAULT_LAMBDAS_PAPER,
     bandwidth_candidates,
     default_state_kernel,
+    select_per_dimension,
     select_regularization,
 )
 from kdrc.kernels.base import (
@@ -58,6 +59,11 @@ from kdrc.kernels.lowrank import (
 )
 
 Convention = Literal["unscaled", "paper"]
+Bandwidth = Literal["auto", "shared", "per-dimension", "fixed"]
+
+#: What ``bandwidth="auto"`` selects: ``"per-dimension"`` (one length scale per state
+#: dimension, :func:`kdrc.embedding.selection.select_per_dimension`) or ``"shared"``.
+AUTO_BANDWIDTH: Literal["shared", "per-dimension"] = "per-dimension"
 
 
 @dataclass(eq=False)
@@ -91,13 +97,17 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
     convention : {"unscaled", "paper"}
         ``"unscaled"``: ``(K + λI)`` (the paper's experiment); ``"paper"``:
         ``(K + mλI)`` (Theorem 2).
-    bandwidth : {"auto", "fixed"} or None
-        ``"auto"`` (default) also selects the bandwidth of the state kernel
-        *inside k_Y* (γ of a Gaussian, the length scale of a Laplacian or
-        Matérn) by LOO, over length scales ``DEFAULT_LENGTH_FACTORS`` × the
-        per-dimension std of the states; kernels without a bandwidth are kept.
-        The output kernel is unchanged.  ``"fixed"`` (the problem file's word) or
-        None keeps the given bandwidth.
+    bandwidth : {"auto", "shared", "per-dimension", "fixed"} or None
+        ``"shared"`` also selects the bandwidth of the state kernel *inside k_Y*
+        (γ of a Gaussian, the length scale of a Laplacian or Matérn) by LOO, over
+        length scales ``DEFAULT_LENGTH_FACTORS`` × the per-dimension std of the
+        states (one factor for all dimensions); ``"per-dimension"`` refines that
+        choice to one factor per dimension, jointly with λ, by coordinate descent on
+        the same LOO error (:func:`~kdrc.embedding.selection.select_per_dimension`;
+        in one dimension it is ``"shared"``).  ``"auto"`` (default) is
+        :data:`AUTO_BANDWIDTH`.  Kernels without a bandwidth are kept.  The output
+        kernel is unchanged.  ``"fixed"`` (the problem file's word) or None keeps
+        the given bandwidth.
     normalize : bool
         Normalise the weights β(y) to sum to one (default True).  Without it,
         ridge shrinkage makes the weights sum to slightly less than one, and a
@@ -154,7 +164,7 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
     kernel: StateActionKernel | None = None
     regularization: float | Literal["auto"] = "auto"
     convention: Convention = "unscaled"
-    bandwidth: Literal["auto", "fixed"] | None = "auto"
+    bandwidth: Bandwidth | None = "auto"
     normalize: bool = True
     selection_subsample: int = 1000
     seed: int = 0
@@ -185,9 +195,10 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
             positive(self.regularization, "regularization λ")
         if self.factorization not in ("auto", "dense"):
             raise InputError(f"factorization must be 'auto' or 'dense', got {self.factorization!r}")
-        if self.bandwidth not in (None, "auto", "fixed"):
+        if self.bandwidth not in (None, "auto", "shared", "per-dimension", "fixed"):
             raise InputError(
-                f"bandwidth must be 'auto', 'fixed' or None (= 'fixed'), got {self.bandwidth!r}"
+                "bandwidth must be 'auto', 'shared', 'per-dimension', 'fixed' or None "
+                f"(= 'fixed'), got {self.bandwidth!r}"
             )
         if not isinstance(self.normalize, bool | np.bool_):
             raise InputError(f"normalize must be True or False, got {self.normalize!r}")
@@ -263,7 +274,9 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
 
         ``{"state": ..., "output": ..., "action": ..., "regularization": λ,
         "convention": ...}``: ``state`` is the state kernel inside ``k_Y`` (after any
-        bandwidth selection), ``output`` the output kernel ``k_X`` (the RKHS of the
+        bandwidth selection; with ``"selection"``: ``"per-dimension"``, ``"shared"`` or
+        ``"given"``, and ``"factors"``: its length scales over the states' std, where a
+        selection chose them), ``output`` the output kernel ``k_X`` (the RKHS of the
         ambiguity sets), ``action`` the action kernel.  Each is ``{"kernel": name,
         "length_scale": [one per dimension] or None}`` (None for a delta kernel or one
         without a length scale; a Gaussian's is ``1 / sqrt(2 γ)``).  Recorded in a
@@ -279,8 +292,19 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
                 ls = [float(v) for v in arr]
             return {"kernel": kernel_name(kernel), "length_scale": ls}
 
+        state = one(self.kernel_.state, tr.state_dim)
+        sel = self.selection_
+        state["selection"] = "given"
+        if sel is not None and sel.dimension_factors:
+            state["selection"] = "per-dimension" if tr.state_dim > 1 else "shared"
+            state["factors"] = [float(f) for f in sel.dimension_factors]
+        elif sel is not None and sel.candidates and state["length_scale"] is not None:
+            sd = np.std(tr.states, axis=0)
+            sd = np.where(sd > 0, sd, 1.0)
+            state["selection"] = "shared"
+            state["factors"] = [float(v) for v in np.asarray(state["length_scale"]) / sd]
         return {
-            "state": one(self.kernel_.state, tr.state_dim),
+            "state": state,
             "output": one(self.output_kernel_, tr.state_dim),
             "action": one(self.kernel_.action, tr.action_dim),
             "combine": self.kernel_.combine,
@@ -317,9 +341,11 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
         if self.regularization != "auto":
             lam = float(self.regularization)
             lam_eff = m * lam if self.convention == "paper" else lam
-        if self.regularization == "auto" or self.bandwidth == "auto" or action_cands:
+        rule = AUTO_BANDWIDTH if self.bandwidth == "auto" else self.bandwidth
+        selects = rule in ("shared", "per-dimension")
+        if self.regularization == "auto" or selects or action_cands:
             candidates = None
-            if self.bandwidth == "auto":
+            if selects:
                 candidates = bandwidth_candidates(kernel.state, transitions.states)
             lambdas = DEFAULT_LAMBDAS_PAPER if self.regularization == "auto" else (lam_eff / m,)
             sel = select_regularization(
@@ -331,6 +357,19 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
                 subsample=self.selection_subsample,
                 seed=self.seed,
             )
+            if rule == "per-dimension" and candidates is not None:
+                base = (
+                    kernel
+                    if sel.action_kernel is None
+                    else replace(kernel, action=sel.action_kernel)
+                )
+                sel = select_per_dimension(
+                    transitions,
+                    base,
+                    sel,
+                    subsample=self.selection_subsample,
+                    seed=self.seed,
+                )
             self.selection_ = sel
             if sel.action_kernel is not None:
                 kernel = replace(kernel, action=sel.action_kernel)

@@ -103,6 +103,9 @@ def _selection_to_dict(sel: Selection) -> dict:
         "action_candidates": [kernel_to_dict(k) for k in sel.action_candidates],
         "action_scores": [[float(x) for x in row] for row in sel.action_scores],
         "action_kernel": None if sel.action_kernel is None else kernel_to_dict(sel.action_kernel),
+        "dimension_factors": [float(x) for x in sel.dimension_factors],
+        "dimension_evaluations": int(sel.dimension_evaluations),
+        "dimension_score": None if sel.dimension_score is None else float(sel.dimension_score),
     }
 
 
@@ -119,6 +122,9 @@ def _selection_from_dict(d: Mapping) -> Selection:
         action_kernel=None
         if d.get("action_kernel") is None
         else kernel_from_dict(d["action_kernel"]),
+        dimension_factors=tuple(float(x) for x in d.get("dimension_factors", ())),
+        dimension_evaluations=int(d.get("dimension_evaluations", 0)),
+        dimension_score=None if d.get("dimension_score") is None else float(d["dimension_score"]),
     )
 
 

@@ -9,6 +9,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from kdrc.core.errors import InputError
 from kdrc.core.transitions import Transitions
 from kdrc.embedding.gram import _pair_gram, action_groups
 from kdrc.kernels.base import Gaussian, Kernel, StateActionKernel
@@ -32,6 +33,12 @@ class Selection:
     action_candidates: tuple = ()
     action_scores: tuple[tuple[float, ...], ...] = ()
     action_kernel: Kernel | None = None
+    #: Per-dimension refinement (:func:`select_per_dimension`): the chosen factors × the
+    #: states' std, one per dimension (empty for the shared selection), the number of
+    #: kernels it scored and its best score (the LOO error at the chosen kernel and λ).
+    dimension_factors: tuple[float, ...] = ()
+    dimension_evaluations: int = 0
+    dimension_score: float | None = None
 
 
 def _test_functions(Xn: np.ndarray, n_functions: int, rng: np.random.Generator) -> np.ndarray:
@@ -70,6 +77,35 @@ def loo_scores(K: np.ndarray, G: np.ndarray, lambdas_eff: np.ndarray) -> np.ndar
     return out
 
 
+def _loo_sample(
+    transitions: Transitions, subsample: int, n_functions: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The selection's seeded subsample (states, actions) and its test-function values."""
+    rng = np.random.default_rng(seed)
+    m = transitions.m
+    n = min(m, subsample)
+    idx = np.sort(rng.choice(m, size=n, replace=False)) if n < m else np.arange(m)
+    X, A, Xn = transitions.states[idx], transitions.actions[idx], transitions.next_states[idx]
+    return X, A, _test_functions(Xn, n_functions, rng)
+
+
+def _mean_loo(
+    kernels: Sequence[StateActionKernel],
+    X: np.ndarray,
+    A: np.ndarray,
+    G: np.ndarray,
+    lams: np.ndarray,
+) -> np.ndarray:
+    """(len(kernels), len(lams)) mean LOO error per test function, block-wise over actions."""
+    n = X.shape[0]
+    out = []
+    for k in kernels:
+        groups = action_groups(k, A) or [np.arange(n)]
+        per_row = [loo_scores(_pair_gram(k, X[ix], A[ix]), G[ix], n * lams) for ix in groups]
+        out.append(np.concatenate(per_row).mean(axis=0) / G.shape[1])
+    return np.asarray(out)
+
+
 DEFAULT_LAMBDAS_PAPER = tuple(np.logspace(-7, 0, 22).tolist())
 DEFAULT_LENGTH_FACTORS = (0.01, 0.02, 0.04, 0.08, 0.16, 0.32)
 
@@ -105,21 +141,12 @@ def select_regularization(
         state kernel as given (over every λ); the state candidates are then scored
         with the chosen action kernel.  None or empty keeps the kernel's own.
     """
-    rng = np.random.default_rng(seed)
-    m = transitions.m
-    n = min(m, subsample)
-    idx = np.sort(rng.choice(m, size=n, replace=False)) if n < m else np.arange(m)
-    X, A, Xn = transitions.states[idx], transitions.actions[idx], transitions.next_states[idx]
-    G = _test_functions(Xn, n_functions, rng)
+    X, A, G = _loo_sample(transitions, subsample, n_functions, seed)
+    n = X.shape[0]
     lams = np.asarray(lambdas_paper, dtype=float)
 
     def scores_of(kernels: list[StateActionKernel]) -> np.ndarray:
-        out = []
-        for k in kernels:
-            groups = action_groups(k, A) or [np.arange(n)]
-            per_row = [loo_scores(_pair_gram(k, X[ix], A[ix]), G[ix], n * lams) for ix in groups]
-            out.append(np.concatenate(per_row).mean(axis=0) / G.shape[1])
-        return np.asarray(out)
+        return _mean_loo(kernels, X, A, G, lams)
 
     action_kernel = None
     SA: np.ndarray | None = None
@@ -144,6 +171,134 @@ def select_regularization(
         action_scores=() if SA is None else tuple(map(tuple, SA.tolist())),
         action_kernel=action_kernel,
     )
+
+
+#: Factors × the per-dimension std of the states that :func:`select_per_dimension` tries
+#: for each dimension: ratio √2 from 0.01 to 5.12 (the shared grid's factors are among
+#: them; the top lets a dimension the next state does not depend on drop out).
+DIMENSION_LENGTH_FACTORS = tuple(float(0.01 * 2.0 ** (k / 2)) for k in range(19))
+#: Most coordinate sweeps of :func:`select_per_dimension`.
+MAX_DIMENSION_SWEEPS = 3
+
+
+def with_length_scales(state_kernel: Kernel, length_scales: Sequence[float]) -> Kernel | None:
+    """A copy of a stationary state kernel with the given per-dimension length scales.
+
+    A Gaussian, or a kernel with a ``length_scale`` field; None for any other kernel.
+    One dimension gives a scalar length scale (as :func:`bandwidth_candidates` does).
+    """
+    ls = np.asarray(length_scales, dtype=float).reshape(-1)
+    value: float | tuple[float, ...] = float(ls[0]) if ls.size == 1 else tuple(ls.tolist())
+    if isinstance(state_kernel, Gaussian):
+        return Gaussian.from_length_scale(value)
+    if hasattr(state_kernel, "length_scale"):
+        return replace(state_kernel, length_scale=value)
+    return None
+
+
+def select_per_dimension(
+    transitions: Transitions,
+    kernel: StateActionKernel,
+    start: Selection,
+    *,
+    factors: Sequence[float] = DIMENSION_LENGTH_FACTORS,
+    subsample: int = 1000,
+    n_functions: int = 32,
+    seed: int = 0,
+    max_sweeps: int = MAX_DIMENSION_SWEEPS,
+) -> Selection:
+    """Refine a shared bandwidth choice to one length scale per dimension, jointly with λ.
+
+    Coordinate descent on the closed-form leave-one-out error of
+    :func:`select_regularization` (the same seeded subsample, test functions and λ grid
+    ``start.lambdas_paper``): from the shared choice ``start.state_kernel`` (its factor of
+    the states' std, moved to the nearest of ``factors``), each dimension in turn takes
+    a line search along the grid ``factors`` (steps to the neighbouring factor, down then
+    up, while the best score over λ falls), the others held; sweeps repeat until none
+    moves (at most ``max_sweeps``).  Each sweep scores about ``d · (2 + steps)`` kernels
+    (each kernel once), so its cost grows linearly with the dimension d.  A move is
+    taken only when it lowers the score, so the result never scores worse than the
+    start.
+
+    In one dimension, or when the kernel has no length scale, ``start`` is returned
+    unchanged (with ``dimension_factors`` recorded in 1-D): the per-dimension selection
+    reduces to the shared one.
+
+    Parameters
+    ----------
+    transitions : Transitions
+    kernel : StateActionKernel
+        The kernel the shared selection scored (its action kernel is kept).
+    start : Selection
+        The shared selection (:func:`select_regularization` with bandwidth candidates).
+    factors : sequence of float
+        Factors × the per-dimension std of the states tried for each dimension.
+
+    Returns
+    -------
+    Selection
+        ``start`` with ``state_kernel``, ``lambda_paper`` and the ``dimension_*`` fields
+        of the refinement.
+    """
+    state = start.state_kernel
+    d = transitions.state_dim
+    ls0 = _length_scale_array(state, d)
+    if ls0 is None:
+        return start
+    sd = np.std(transitions.states, axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    if d == 1:
+        return replace(start, dimension_factors=(float(ls0[0] / sd[0]),))
+    grid = np.asarray(factors, dtype=float)
+    if grid.ndim != 1 or grid.size == 0 or np.any(grid <= 0):
+        raise InputError(f"factors must be a non-empty sequence of numbers > 0, got {factors!r}")
+    lams = np.asarray(start.lambdas_paper, dtype=float)
+    X, A, G = _loo_sample(transitions, subsample, n_functions, seed)
+    cache: dict[tuple[int, ...], np.ndarray] = {}
+
+    def score(ix: tuple[int, ...]) -> np.ndarray:
+        if ix not in cache:
+            k = with_length_scales(state, grid[list(ix)] * sd)
+            cache[ix] = _mean_loo([replace(kernel, state=k)], X, A, G, lams)[0]
+        return cache[ix]
+
+    log_grid = np.log(grid)
+    current = tuple(int(np.argmin(np.abs(log_grid - np.log(f)))) for f in ls0 / sd)
+    best = float(np.min(score(current)))
+    for _ in range(max_sweeps):
+        moved = False
+        for j in range(d):
+            # a line search along dimension j: step down or up the grid while it improves
+            for step in (-1, 1):
+                while 0 <= current[j] + step < grid.size:
+                    trial = (*current[:j], current[j] + step, *current[j + 1 :])
+                    s = float(np.min(score(trial)))
+                    if s >= best:
+                        break
+                    best, current, moved = s, trial, True
+        if not moved:
+            break
+    chosen = grid[list(current)]
+    li = int(np.argmin(score(current)))
+    return replace(
+        start,
+        state_kernel=with_length_scales(state, chosen * sd),
+        lambda_paper=float(lams[li]),
+        dimension_factors=tuple(float(f) for f in chosen),
+        dimension_evaluations=len(cache),
+        dimension_score=best,
+    )
+
+
+def _length_scale_array(kernel: Kernel | None, dim: int) -> np.ndarray | None:
+    """The kernel's length scales broadcast to ``dim`` values, or None without any."""
+    if isinstance(kernel, Gaussian):
+        ls = np.sqrt(1.0 / (2.0 * np.asarray(kernel.gamma, dtype=float)))
+    elif kernel is not None and isinstance(getattr(kernel, "length_scale", None), float | tuple):
+        ls = np.asarray(kernel.length_scale, dtype=float)
+    else:
+        return None
+    return np.broadcast_to(ls.reshape(-1), (dim,)).astype(float)
 
 
 def bandwidth_candidates(state_kernel: Kernel, states: np.ndarray) -> list[Kernel] | None:
