@@ -9,6 +9,8 @@ variants of the embedding on the *same* data sets in the same run:
 * ``per-dimension``: ``bandwidth="per-dimension"`` (coordinate descent from the shared
   choice, jointly with λ, on the same leave-one-out error);
 * ``auto``: the library default;
+* ``fixed:F1,F2``: a Gaussian with length scales (F1, F2) × the states' std, λ by LOO
+  (the oracle scan);
 * ``…+ll``: that bandwidth with the local-linear boundary correction of
   :class:`LocalLinearCME` (a study, not a library feature).
 
@@ -120,7 +122,15 @@ def one_dataset(case: Case, seed: int, variant: str) -> dict:
     t0 = time.perf_counter()
     bandwidth, _, corr = variant.partition("+")
     cls = LocalLinearCME if corr == "ll" else kdrc.ConditionalMeanEmbedding
-    cme = cls(bandwidth=bandwidth).fit(data, actions=case.problem.action_array)
+    if bandwidth.startswith("fixed:"):
+        sd = np.std(data.states, axis=0)
+        f = np.asarray([float(x) for x in bandwidth[6:].split(",")])
+        state = kdrc.Gaussian.from_length_scale(tuple((f * sd).tolist()))
+        kernel = kdrc.StateActionKernel(state, kdrc.AutoAction())
+        cme = cls(kernel, bandwidth="fixed")
+    else:
+        cme = cls(bandwidth=bandwidth)
+    cme.fit(data, actions=case.problem.action_array)
     t1 = time.perf_counter()
     res = kdrc.solve(case.problem, cme, points=case.points)
     t2 = time.perf_counter()
@@ -201,7 +211,7 @@ def plot_sizes(study: list[dict], path: Path, target: float) -> None:
     fig = Figure(figsize=(6.0, 4.2), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
-    for v in sorted({r["variant"] for r in study}, key=VARIANTS.index):
+    for v in dict.fromkeys(r["variant"] for r in study):
         rs = sorted((r for r in study if r["variant"] == v), key=lambda r: r["m"])
         ms = np.array([r["m"] for r in rs], dtype=float)
         per = [np.asarray(r["per_dataset_mae"]) for r in rs]
@@ -320,7 +330,12 @@ def selection_cost(samples: int, repeats: int) -> list[dict]:
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rows", nargs="+", default=["di"])
-    p.add_argument("--variants", nargs="+", default=["shared", "per-dimension"], choices=VARIANTS)
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=["shared", "per-dimension"],
+        help=f"{', '.join(VARIANTS)}, or fixed:F1,F2 (factors × the states' std, λ by LOO)",
+    )
     p.add_argument("--datasets", type=int, default=10)
     p.add_argument("--samples", type=int, default=None)
     p.add_argument("--seed0", type=int, default=1)

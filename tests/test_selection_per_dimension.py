@@ -116,3 +116,16 @@ def test_per_dimension_selection_survives_save_and_load():
 def test_unknown_bandwidth_word_is_refused():
     with pytest.raises(InputError, match="per-dimension"):
         kdrc.ConditionalMeanEmbedding(bandwidth="anisotropic").fit(_tcl(100))
+
+
+def test_the_default_bandwidth_is_the_shared_selection():
+    """bandwidth="auto" is AUTO_BANDWIDTH ("shared": the per-dimension LOO choice loses on
+    the double integrator, docs/accuracy.md)."""
+    from kdrc.embedding.cme import AUTO_BANDWIDTH
+
+    tr = _anisotropic(300)
+    auto = kdrc.ConditionalMeanEmbedding().fit(tr)
+    named = kdrc.ConditionalMeanEmbedding(bandwidth=AUTO_BANDWIDTH).fit(tr)
+    assert AUTO_BANDWIDTH == "shared"
+    assert auto.kernel_ == named.kernel_ and auto.regularization_ == named.regularization_
+    assert auto.length_scales()["state"]["selection"] == "shared"

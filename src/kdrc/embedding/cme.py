@@ -61,9 +61,11 @@ from kdrc.kernels.lowrank import (
 Convention = Literal["unscaled", "paper"]
 Bandwidth = Literal["auto", "shared", "per-dimension", "fixed"]
 
-#: What ``bandwidth="auto"`` selects: ``"per-dimension"`` (one length scale per state
-#: dimension, :func:`kdrc.embedding.selection.select_per_dimension`) or ``"shared"``.
-AUTO_BANDWIDTH: Literal["shared", "per-dimension"] = "per-dimension"
+#: What ``bandwidth="auto"`` selects: ``"shared"`` (one factor × the states' std for all
+#: dimensions) or ``"per-dimension"`` (:func:`kdrc.embedding.selection.select_per_dimension`).
+#: ``"shared"``: on the double integrator of docs/accuracy.md the per-dimension LOO choice
+#: has the larger value error (0.028 against 0.024).
+AUTO_BANDWIDTH: Literal["shared", "per-dimension"] = "shared"
 
 
 @dataclass(eq=False)
