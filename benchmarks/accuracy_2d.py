@@ -37,6 +37,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -114,6 +115,10 @@ def cached_truth(case: Case, cells: int, cache: Path | None) -> tuple[np.ndarray
     return truth, secs
 
 
+#: The DP's query-Gram cache (``kdrc.solve(max_cache_bytes=...)``); ``--max-cache-gb``.
+SOLVE_OPTIONS: dict = {}
+
+
 def one_dataset(case: Case, seed: int, variant: str) -> dict:
     """Fit one variant to one fresh data set and solve: values, timings, chosen scales."""
     data = kdrc.sample_transitions(
@@ -132,7 +137,9 @@ def one_dataset(case: Case, seed: int, variant: str) -> dict:
         cme = cls(bandwidth=bandwidth)
     cme.fit(data, actions=case.problem.action_array)
     t1 = time.perf_counter()
-    res = kdrc.solve(case.problem, cme, points=case.points)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", kdrc.KdrcSupportWarning)  # small m: counted below
+        res = kdrc.solve(case.problem, cme, points=case.points, **SOLVE_OPTIONS)
     t2 = time.perf_counter()
     ls = res.metadata["length_scales"]["state"]
     return {
@@ -216,7 +223,10 @@ def plot_sizes(study: list[dict], path: Path, target: float) -> None:
         ms = np.array([r["m"] for r in rs], dtype=float)
         per = [np.asarray(r["per_dataset_mae"]) for r in rs]
         mean = np.array([p.mean() for p in per])
-        (line,) = ax.plot(ms, mean, marker="o", label=v)
+        label = {"shared": "shared (the default: LOO)"}.get(v, v)
+        if v.startswith("fixed:"):
+            label = f"fixed factors ({v[6:]}) × std, λ by LOO"
+        (line,) = ax.plot(ms, mean, marker="o", label=label)
         for m, p in zip(ms, per, strict=True):
             ax.scatter(np.full(p.size, m), p, s=8, color=line.get_color(), alpha=0.4)
         r, c = rate(ms, mean)
@@ -227,7 +237,7 @@ def plot_sizes(study: list[dict], path: Path, target: float) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("transitions m")
     ax.set_ylabel("MAE over S of the stage-0 safety value")
-    ax.set_title("double integrator (velocity noise, 20 transitions): error against m")
+    ax.set_title("double integrator, 20 transitions: error against m")
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=110)
 
@@ -248,7 +258,7 @@ def plot_profile(rows: list[dict], path: Path) -> None:
         a = np.where(inside, np.asarray(r["abs_error_mean"]).reshape(n, n), np.nan)
         x = P[:, 0].reshape(n, n)[:, 0]
         keep = inside.any(axis=1)
-        axes[0].plot(x[keep], np.nanmean(a, axis=1)[keep], marker=".", label=r["variant"])
+        axes[0].plot(x[keep], np.nanmean(a[keep], axis=1), marker=".", label=r["variant"])
         e = np.where(inside, np.asarray(r["error_mean"]).reshape(n, n), np.nan)
         lim = float(np.nanmax(np.abs(e)))
         im = axes[1 + i].pcolormesh(
@@ -350,7 +360,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "--selection-cost", action="store_true", help="time the selections in 1, 2 and 4-D"
     )
     p.add_argument("--repeats", type=int, default=3, help="--selection-cost only")
+    p.add_argument(
+        "--max-cache-gb",
+        type=float,
+        default=None,
+        help="kdrc.solve's max_cache_bytes (GiB): at m = 2·10⁴ the query Gram (3.3 GB) "
+        "exceeds the default 1.5 GiB and is rebuilt at every stage",
+    )
     args = p.parse_args(argv)
+    if args.max_cache_gb is not None:
+        SOLVE_OPTIONS["max_cache_bytes"] = int(args.max_cache_gb * 2**30)
     if args.selection_cost:
         with threadpool_limits(args.threads):
             return selection_cost(args.samples or 5000, args.repeats)
