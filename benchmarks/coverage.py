@@ -26,7 +26,9 @@ per confidence.  Coverage counts a pair as covered when robust <= true + 0.005
 mean over data sets of mean_x robust / mean_x true.  ``--json`` writes the rows,
 ``--frontier`` draws the trust–tightness frontier (x: robust/true, y: coverage) from
 one or more such JSON files.  ``--noise t3`` / ``laplace``: a heavy-tailed law with
-the same standard deviation.
+the same standard deviation.  ``--methods imdp --imdp-cells 30,60,120`` measures
+construction (b), the interval MDP on cells (:func:`kdrc.solve_imdp`), one row per
+(confidence, cell count).
 
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
       .venv/bin/python benchmarks/coverage.py --frontier out.png rows1.json rows2.json
@@ -77,6 +79,7 @@ def frontier(paths: list[str], out: str) -> None:
         "mmd-support": "D",
         "moment": "^",
         "calibrated": "*",
+        "imdp": "P",
     }
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     seen: set[str] = set()
@@ -97,7 +100,7 @@ def frontier(paths: list[str], out: str) -> None:
                     s=90 if mk == "*" else 40,
                     zorder=3,
                 )
-            if base == "calibrated":
+            if base in ("calibrated", "imdp"):
                 axes[1].annotate(
                     row["method"].split("@")[1],
                     (row["ratio"], row["coverage"]),
@@ -155,6 +158,7 @@ def methods(
     support_grid: int = 0,
     system=None,
     confidences: tuple[float, ...] = (),
+    imdp_cells: tuple[int, ...] = (60,),
 ) -> dict[str, object]:
     """The ambiguity sets compared; each MMD one at the bootstrap radius.
 
@@ -167,6 +171,9 @@ def methods(
     out: dict[str, object] = {"nominal": kdrc.Nominal()}
     for c in confidences or (confidence,):
         out[f"calibrated@{c}"] = kdrc.Calibrated(confidence=c)
+    for c in confidences or (confidence,):
+        for cells in imdp_cells:
+            out[f"imdp@{c} ({cells} cells)"] = kdrc.IntervalMDP(confidence=c, cells=cells)
     common = dict(radii="auto", confidence=confidence, replicates=replicates, seed=seed)
     out["mmd-ball"] = kdrc.MMDBall(**common)
     if "mmd-support" in AMBIGUITY_SETS:
@@ -226,7 +233,13 @@ def main() -> None:
     p.add_argument(
         "--methods",
         default="nominal,mmd-ball,mmd-support,moment",
-        help="comma list of: nominal, mmd-ball, mmd-support, moment, moment-system",
+        help="comma list of: nominal, calibrated, imdp, mmd-ball, mmd-support, moment, "
+        "moment-system",
+    )
+    p.add_argument(
+        "--imdp-cells",
+        default="60",
+        help="comma list: cells per axis of the interval MDP (imdp), one row per count",
     )
     args = p.parse_args()
     if args.frontier:
@@ -291,17 +304,21 @@ def main() -> None:
                 args.support_grid,
                 system,
                 confidences,
+                tuple(int(c) for c in args.imdp_cells.split(",") if c),
             )
             wanted = args.methods.split(",")
             chosen = {n: a for n, a in chosen.items() if n.split(" ")[0].split("@")[0] in wanted}
             for name, amb in chosen.items():
                 tm = time.perf_counter()
-                res = kdrc.solve(problem, cme, amb, points=grid)
+                if isinstance(amb, kdrc.IntervalMDP):
+                    res = kdrc.solve_imdp(problem, cme, amb, points=grid)
+                else:
+                    res = kdrc.solve(problem, cme, amb, points=grid)
                 seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - tm
                 robust = res.values[0, 0][inside]
                 truth = exact(res.policy_fn()).value(xs)
                 rows.setdefault(name, []).append((robust, truth))
-                if res.calibration is not None and not radii[k:]:
+                if getattr(res, "calibration", None) is not None and not radii[k:]:
                     radii.append(res.radii[0])
             done = summarise(rows, seconds, optimum, args)
             print(

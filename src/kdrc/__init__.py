@@ -81,6 +81,7 @@ _EXPORTS: dict[str, str] = {
     "Nominal": "kdrc.ambiguity.nominal",
     **dict.fromkeys(("DPResult", "solve"), "kdrc.control.dp"),
     "load_result": "kdrc.control.result",
+    **dict.fromkeys(("IMDPResult", "IntervalMDP", "solve_imdp"), "kdrc.control.imdp"),
     "load_policy": "kdrc.io.policy",
     **dict.fromkeys(("results_equal", "save_result"), "kdrc.control.store"),
     **dict.fromkeys(("Config", "load_config"), "kdrc.config"),
@@ -129,7 +130,9 @@ __all__ = [
     "DiagonalGaussian",
     "DoubleIntegrator",
     "Gaussian",
+    "IMDPResult",
     "InputError",
+    "IntervalMDP",
     "KdrcError",
     "KdrcResourceWarning",
     "KdrcSupportWarning",
@@ -179,6 +182,7 @@ __all__ = [
     "save_result",
     "solve",
     "solve_config",
+    "solve_imdp",
     "tensor_grid",
     "validate_result",
     "write_transitions_csv",
@@ -207,6 +211,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from kdrc.config import Config, load_config
     from kdrc.config.toml import json_schema
     from kdrc.control.dp import DPResult, solve
+    from kdrc.control.imdp import IMDPResult, IntervalMDP, solve_imdp
     from kdrc.control.result import load_result
     from kdrc.control.store import results_equal, save_result
     from kdrc.core.errors import (
