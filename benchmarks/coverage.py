@@ -100,7 +100,7 @@ def frontier(paths: list[str], out: str) -> None:
                     s=90 if mk == "*" else 40,
                     zorder=3,
                 )
-            if base in ("calibrated", "imdp"):
+            if base == "calibrated":  # (imdp points unlabelled: one per cell count too)
                 axes[1].annotate(
                     row["method"].split("@")[1],
                     (row["ratio"], row["coverage"]),
