@@ -158,7 +158,7 @@ def methods(
     support_grid: int = 0,
     system=None,
     confidences: tuple[float, ...] = (),
-    imdp_cells: tuple[int, ...] = (60,),
+    imdp_cells: tuple[int, ...] = (30,),
 ) -> dict[str, object]:
     """The ambiguity sets compared; each MMD one at the bootstrap radius.
 
@@ -238,7 +238,7 @@ def main() -> None:
     )
     p.add_argument(
         "--imdp-cells",
-        default="60",
+        default="30",
         help="comma list: cells per axis of the interval MDP (imdp), one row per count",
     )
     args = p.parse_args()

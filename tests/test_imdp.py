@@ -150,6 +150,18 @@ def test_monotone_in_the_confidence(tcl_cme, tcl_problem):
     assert vals[-1][0].mean() < vals[0][0].mean()
 
 
+def test_point_sets_and_signed_weights(tcl_cme, tcl_problem):
+    cme = tcl_cme(800, 3)
+    box = solve_imdp(tcl_problem, cme, IntervalMDP(cells=12))
+    pts = solve_imdp(tcl_problem, cme, IntervalMDP(cells=12, hull="points"))
+    # each point's set lies in the box hull: its worst case is higher, still below nominal
+    assert np.all(pts.cell_values >= box.cell_values - 1e-12)
+    assert np.all(pts.cell_values <= pts.nominal_cell_values + 1e-12)
+    signed = solve_imdp(tcl_problem, cme, IntervalMDP(cells=12, weights="signed"))
+    assert np.all(signed.cell_values <= signed.nominal_cell_values + 1e-12)
+    assert signed.diagnostics["weights"] == "signed" and pts.diagnostics["hull"] == "points"
+
+
 def test_values_and_policy_are_piecewise_constant_on_cells(tcl_cme, tcl_problem):
     cme = tcl_cme(800, 3)
     res = solve_imdp(tcl_problem, cme, IntervalMDP(cells=10))

@@ -79,6 +79,8 @@ class IntervalMDP:
         the returned policy.
     cells : int or tuple of int
         Cells per axis of the regular grid on the safe box (one int: every axis).
+        Default 30: the best of 15, 30, 60, 120 on the TCL (docs/certificates.md);
+        a resolution to choose by such a study for another system.
     level : float, optional
         Two-sided miss probability α in (0, 1) of each Clopper–Pearson interval; None
         (default): :func:`kdrc.ambiguity.calibrated.backup_level` of the confidence
@@ -97,11 +99,12 @@ class IntervalMDP:
         point kept, the worst case the minimum over the points (a union of polytopes,
         not their box hull): tighter, and it bounds the truth at every x whose law of
         the successor cell is a mixture of the points' laws (approximately so inside a
-        small cell), not for every law in the box.
+        small cell), not for every law in the box; it keeps one set per point (memory
+        times the points per cell, which ``max_cells`` does not count).
     """
 
     confidence: float = 0.95
-    cells: int | tuple[int, ...] = 60
+    cells: int | tuple[int, ...] = 30
     level: float | None = None
     cell_points: int = 3
     max_cells: int = MAX_CELLS
@@ -362,7 +365,7 @@ def solve_imdp(
     cme : ConditionalMeanEmbedding
         Fitted on the transitions.
     spec : IntervalMDP, optional
-        Cells, confidence, level (default ``IntervalMDP()``: 60 cells per axis, 0.95).
+        Cells, confidence, level (default ``IntervalMDP()``: 30 cells per axis, 0.95).
     points : (G, d) array, optional
         Output points at which ``values`` and ``policy_index`` are tabulated.
 
