@@ -16,7 +16,8 @@ interval is the hull: ``l = min_x l(x)``, ``u = max_x u(x)``, meant to hold for 
 Robust value iteration on the cells (Gracia & Lahijanian 2025; IntervalMDP.jl) then
 takes at each stage and (cell, action) the worst law of the interval polytope by
 O-maximisation (:func:`kdrc.solvers.interval.omax`) and the best action per cell,
-ties broken by the nominal cell model (the masses at the centre).  The robust value
+ties broken by the nominal cell model's Q-value (the masses at the centre, its own
+values).  The robust value
 at a state is the value of its cell (0 outside ``S``; 1 in the target for
 reach-avoid); the policy is piecewise constant on the cells.
 
@@ -439,7 +440,7 @@ def solve_imdp(
         v_next = np.concatenate([V[k + 1], sink_vals])
         vn_next = np.concatenate([Vn[k + 1], sink_vals])
         Q = omax(L, U, v_next).min(axis=0)  # (C, M): the worst over the kept sets
-        Qtie = Pc @ v_next  # nominal law at the centre, robust next values: tie-break
+        Qtie = Pc @ vn_next  # the nominal cell model's Q breaks ties (all-zero rows too)
         best = Q.max(axis=1, keepdims=True)
         tied = Q >= best - 1e-12
         pol[k] = np.argmax(np.where(tied, Qtie, -np.inf), axis=1)
