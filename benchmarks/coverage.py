@@ -271,9 +271,13 @@ def main() -> None:
     xs = grid[inside]
     t0 = time.perf_counter()
     with threadpool_limits(args.threads):
-        optimum = exact().value(xs)
+        best = exact()
+        optimum = best.value(xs)
+        # the states the exact DP asks the policy about at every stage: its cell centres
+        cells_x = best.points if args.system == "double-integrator" else best.centres[:, None]
         rows: dict[str, list] = {}
         seconds: dict[str, float] = {}
+        truth_s: dict[str, float] = {}
         radii = []
         true_err = []  # per data set: (200, 2) exact embedding errors in S
         probe = np.linspace(19.0, 22.0, 200)[:, None]
@@ -299,11 +303,15 @@ def main() -> None:
                 res = kdrc.solve(problem, cme, amb, points=grid)
                 seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - tm
                 robust = res.values[0, 0][inside]
-                truth = exact(res.policy_fn()).value(xs)
+                # the returned policy at the cell centres for every stage in one pass (one
+                # query Gram and one set of weights, not one per stage): the same actions
+                te = time.perf_counter()
+                truth = exact(res.policy_fn(states=cells_x)).value(xs)
+                truth_s[name] = truth_s.get(name, 0.0) + time.perf_counter() - te
                 rows.setdefault(name, []).append((robust, truth))
                 if res.calibration is not None and not radii[k:]:
                     radii.append(res.radii[0])
-            done = summarise(rows, seconds, optimum, args)
+            done = summarise(rows, seconds, optimum, args, truth_s)
             print(
                 f"data set {k + 1}/{args.datasets}: "
                 + "; ".join(
@@ -342,7 +350,7 @@ def main() -> None:
         "| mean policy loss | solve s / data set |"
     )
     print("|---|---|---|---|---|---|---|")
-    for row in summarise(rows, seconds, optimum, args):
+    for row in summarise(rows, seconds, optimum, args, truth_s):
         print(
             f"| {row['method']} | {row['coverage']:.3f} | {row['strict']:.3f} | "
             f"{row['ratio']:.3f} | {row['value']:.3f} | {row['loss']:.4f} | "
@@ -350,7 +358,7 @@ def main() -> None:
         )
 
 
-def summarise(rows, seconds, optimum, args) -> list[dict]:
+def summarise(rows, seconds, optimum, args, truth_s=None) -> list[dict]:
     """The table's rows (and, with ``--json``, the file: rewritten after every data set)."""
     out_rows = []
     for name, pairs in rows.items():
@@ -369,6 +377,8 @@ def summarise(rows, seconds, optimum, args) -> list[dict]:
                 seconds=seconds[name] / len(pairs),
             )
         )
+        if truth_s:  # the exact evaluation of the returned policy, per data set
+            out_rows[-1]["truth_seconds"] = truth_s.get(name, 0.0) / len(pairs)
     if args.json:
         label = args.label or f"{args.noise}, m={args.samples}"
         doc = dict(label=label, args=vars(args), rows=out_rows)

@@ -90,17 +90,50 @@ class DPResult:
         values : (n, R) array
         policy_index : (n, R) int array (zeros at the terminal stage)
         """
+        vals, idx = self.evaluate_stages(states, (stage,), max_bytes=max_bytes)
+        return vals[0], idx[0]
+
+    def evaluate_stages(
+        self, states, stages=None, *, max_bytes: int = 256 * 2**20
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Values and policy indices at ``states`` for several stages, all radii at once.
+
+        What :meth:`evaluate` gives at each stage (the same numbers), but each row
+        block's query Gram, and what the ambiguity set derives from it (e.g. the
+        calibrated set's explicit weights and effective sizes), is built once and
+        reused for every stage: evaluating a policy at the same states for every
+        stage (an exact grid DP of the policy, an exported policy table) costs one
+        Gram and one set of weights, not one per stage.
+
+        Parameters
+        ----------
+        states : (n, d) array
+        stages : sequence of int, optional
+            Stages in 0..N (default: every decision stage 0..N-1).
+        max_bytes : int
+            Bytes of one row block's query Gram.
+
+        Returns
+        -------
+        values : (len(stages), n, R) array
+        policy_index : (len(stages), n, R) int array (zeros at the terminal stage)
+        """
         N = self.horizon
-        if isinstance(stage, bool) or int(stage) != stage or not 0 <= stage <= N:
-            raise InputError(f"stage must be an integer in 0..{N}, got {stage!r}")
+        stages = tuple(range(N)) if stages is None else tuple(stages)
+        for stage in stages:
+            if isinstance(stage, bool) or int(stage) != stage or not 0 <= stage <= N:
+                raise InputError(f"stage must be an integer in 0..{N}, got {stage!r}")
         X = as_matrix(states, "states", self.cme.transitions_.state_dim)
         terms = self.problem.terms(X)
-        R = len(self.radii)
-        if stage == N:
-            v = terms.terminal
-            return np.repeat(v[:, None], R, 1), np.zeros((X.shape[0], R), dtype=np.int64)
-        vals = np.empty((X.shape[0], R))
-        idx = np.empty((X.shape[0], R), dtype=np.int64)
+        R, S = len(self.radii), len(stages)
+        vals = np.empty((S, X.shape[0], R))
+        idx = np.zeros((S, X.shape[0], R), dtype=np.int64)
+        for s, stage in enumerate(stages):
+            if stage == N:
+                vals[s] = terms.terminal[:, None]
+        decide = [(s, int(k)) for s, k in enumerate(stages) if k != N]
+        if not decide:
+            return vals, idx
         per_row = max(1, self.cme.query_bytes(1))
         block = max(1, int(max_bytes // per_row))
         try:
@@ -108,29 +141,31 @@ class DPResult:
                 sl = slice(start, min(start + block, X.shape[0]))
                 sub_terms = terms.rows(sl)
                 gram = self.cme.query_gram(X[sl])
-                qn = None
-                if self.tiebreak_values is not None:
-                    _, qn = nominal_q(
+                for s, stage in decide:
+                    qn = None
+                    if self.tiebreak_values is not None:
+                        _, qn = nominal_q(
+                            self.problem,
+                            self.cme,
+                            self.tiebreak_values[stage + 1],
+                            gram,
+                            self.problem.action_array,
+                            sub_terms,
+                        )
+                    step = bellman_step(
                         self.problem,
-                        self.cme,
-                        self.tiebreak_values[stage + 1],
+                        self.bound,
+                        self.sample_values[stage + 1],
                         gram,
                         self.problem.action_array,
                         sub_terms,
+                        support_values=None
+                        if self.support_values is None
+                        else self.support_values[stage + 1],
+                        tiebreak=qn,
                     )
-                step = bellman_step(
-                    self.problem,
-                    self.bound,
-                    self.sample_values[stage + 1],
-                    gram,
-                    self.problem.action_array,
-                    sub_terms,
-                    support_values=None
-                    if self.support_values is None
-                    else self.support_values[stage + 1],
-                    tiebreak=qn,
-                )
-                vals[sl], idx[sl] = step.values, step.policy
+                    vals[s, sl], idx[s, sl] = step.values, step.policy
+                del gram
         finally:
             self.bound.release()
         return vals, idx
@@ -240,10 +275,32 @@ class DPResult:
 
         return result_repr_html(self)
 
-    def policy_fn(self, radius: float | None = None) -> Callable[[int, np.ndarray], np.ndarray]:
-        """The policy as a callable ``(stage, states) -> actions`` (for rollouts)."""
+    def policy_fn(
+        self, radius: float | None = None, *, states=None
+    ) -> Callable[[int, np.ndarray], np.ndarray]:
+        """The policy as a callable ``(stage, states) -> actions`` (for rollouts).
+
+        ``states`` (n, d), optional: states the callable will be asked about at every
+        stage (e.g. the cell centres of an exact grid DP of the policy).  The policy
+        there is computed up front for every stage by :meth:`evaluate_stages` (one
+        query Gram and one set of weights for all stages, instead of one per call),
+        and calls at exactly those states are answered from that table; the actions
+        are the same.  Calls at other states evaluate as without it.
+        """
         r = self._radius_index(radius, None)
-        return lambda stage, states: self.policy(stage, states, radius_index=r)
+        if states is None:
+            return lambda stage, states: self.policy(stage, states, radius_index=r)
+        X = np.ascontiguousarray(as_matrix(states, "states", self.cme.transitions_.state_dim))
+        table = self.evaluate_stages(X)[1][:, :, r]  # (N, n)
+        acts = self.problem.action_array
+
+        def policy(stage: int, states) -> np.ndarray:
+            Z = np.asarray(states, dtype=float)
+            if Z.shape == X.shape and 0 <= int(stage) < self.horizon and np.array_equal(Z, X):
+                return acts[table[int(stage)]]
+            return self.policy(stage, Z, radius_index=r)
+
+        return policy
 
 
 def load_result(directory) -> DPResult:
