@@ -216,6 +216,42 @@ def test_reach_avoid_in_two_dimensions():
     assert res.values[0, 0][1] == 1.0  # in the target: 1 whatever the set
 
 
+@pytest.mark.filterwarnings("ignore::kdrc.core.errors.KdrcSupportWarning")  # m = 300 in 2-D
+def test_the_policy_at_fixed_states_is_the_stagewise_one():
+    # The exact DP of a policy asks it about the same cell centres at every stage;
+    # policy_fn(states=...) computes them for all stages in one pass (one Gram and one
+    # set of weights per row block).  It must be the very policy of per-stage calls:
+    # the same actions (not merely close), hence the same exact value; other states
+    # fall back to per-stage evaluation.
+    from kdrc.reference.groundtruth import grid_dp_nd
+
+    system = kdrc.DoubleIntegrator()
+    data = kdrc.sample_transitions(system, 300, lower=[-1, -1], upper=[1, 1], seed=5)
+    cme = kdrc.ConditionalMeanEmbedding().fit(data)
+    problem = kdrc.SafetyProblem(
+        horizon=4, actions=system.actions, safe_set=kdrc.Box([-1.0, -1.0], [1.0, 1.0])
+    )
+    xs = np.array([[0.3, 0.0], [0.0, 0.5], [-0.5, 0.2]])
+    res = kdrc.solve(problem, cme, kdrc.Calibrated(), points=xs)
+    grid = grid_dp_nd(system, problem, [-1, -1], [1, 1], cells=(12, 12))
+    X = grid.points
+    # small row blocks: the blocked, multi-stage pass against single-stage calls
+    vals, idx = res.evaluate_stages(X, (0, 2, 3, 4), max_bytes=40 * 8 * 300)
+    for s, k in enumerate((0, 2, 3, 4)):
+        v1, i1 = res.evaluate(X, k)
+        np.testing.assert_array_equal(idx[s], i1)
+        np.testing.assert_allclose(vals[s], v1, rtol=0, atol=1e-12)
+    fast, slow = res.policy_fn(states=X), res.policy_fn()
+    for k in range(problem.horizon):
+        np.testing.assert_array_equal(fast(k, X), slow(k, X))
+    np.testing.assert_array_equal(fast(1, xs), slow(1, xs))  # other states: evaluated
+    a = grid_dp_nd(system, problem, [-1, -1], [1, 1], cells=(12, 12), policy=fast)
+    b = grid_dp_nd(system, problem, [-1, -1], [1, 1], cells=(12, 12), policy=slow)
+    np.testing.assert_array_equal(a.values, b.values)
+    with pytest.raises(InputError, match="stage"):
+        res.evaluate_stages(X, (5,))
+
+
 # --------------------------------------------------------------------- bad input
 @pytest.mark.parametrize("c", [0.0, 1.0, -0.1, 1.5, float("nan")])
 def test_confidence_outside_the_unit_interval(c):
