@@ -544,7 +544,7 @@ def test_the_resource_estimate_counts_the_kept_weights(small_cme):
     v = np.linspace(0.0, 1.0, small_cme.m)[:, None]
     bound.worst_case(v, gram, A, "inf")
     kept = per_gram(bound, gram)[("weights", A.tobytes())]
-    held = sum(B.nbytes for _, B in kept)
+    held = sum(B.nbytes for _, part in kept for _, B in part)  # per block of queries
     m, n = small_cme.m, gram.shape[0]
     assert held == stage_bytes(kdrc.Calibrated(), m=m, queries=n, actions=2, blocked=True)
     assert stage_bytes(kdrc.Nominal(), m=m, queries=n, actions=2, blocked=True) == 0

@@ -42,7 +42,15 @@ from typing import Any, ClassVar
 import numpy as np
 from scipy import sparse
 
-from kdrc.ambiguity.base import Bound, Sense, WorstCase, check_values, per_gram, register
+from kdrc.ambiguity.base import (
+    Bound,
+    Sense,
+    WorstCase,
+    check_values,
+    per_gram,
+    register,
+    row_block,
+)
 from kdrc.ambiguity.calibration import check_confidence
 from kdrc.core.errors import InputError
 from kdrc.embedding.cme import ConditionalMeanEmbedding
@@ -190,6 +198,40 @@ def _check_counts(cme: ConditionalMeanEmbedding, actions: np.ndarray, alpha: flo
             )
 
 
+def _bin_matrix(k: np.ndarray, L: int, dtype, chunk: int | None):
+    """The sparse 0/1 (sub-)bin matrix of samples in bins ``k`` (0..L), and ``ends``.
+
+    Row ``r`` of ``S`` sums the samples of one (sub-)bin; ``ends[j]`` is the number of
+    (sub-)bins through bin ``j``, so that the cumulative sum of ``S @ B`` over its rows,
+    with a leading zero row, taken at ``ends`` is the sum over the samples with
+    ``k_i <= j``.  ``chunk``: each bin is split into sub-bins of at most that many samples.
+    """
+    size = k.size
+    if chunk is None:
+        rows, ends = k, np.arange(1, L + 2)
+    else:
+        order = np.argsort(k, kind="stable")
+        counts = np.bincount(k, minlength=L + 1)
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        ends = np.cumsum(-(-counts // chunk))  # sub-bins through bin k
+        rank = np.empty(size, dtype=np.int64)
+        rank[order] = np.arange(size) - first[k[order]]
+        rows = (ends - (-(-counts // chunk)))[k] + rank // chunk
+    S = sparse.csr_matrix(
+        (np.ones(size, dtype=dtype), (rows, np.arange(size))),
+        shape=(int(ends[-1]), size),
+    )
+    return S, ends
+
+
+def _bin_sums(S, ends: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``Σ_{k_i <= j} B_i`` (L + 1, columns of B): the (sub-)bins' sums in B's dtype, then
+    their cumulative sum in float64."""
+    Z = np.zeros((int(ends[-1]) + 1, B.shape[1]))
+    np.cumsum(S @ B, axis=0, dtype=np.float64, out=Z[1:])
+    return Z[ends]
+
+
 def binned_cdf(
     blocks: list[tuple[np.ndarray, np.ndarray]],
     u: np.ndarray,
@@ -208,7 +250,8 @@ def binned_cdf(
     :meth:`ConditionalMeanEmbedding.expect`.  ``chunk``: bins are split into sums of at
     most that many samples (bounding the rounding of a float32 sum: :data:`CHUNK`).
     ``below`` (M, L + 1), if given, receives the number of samples in each sum (0: the
-    sum is an exact 0, with no rounding).
+    sum is an exact 0, with no rounding).  (The DP's backups do the same, a block of
+    queries at a time: :meth:`_BoundCalibrated.worst_case`.)
     """
     L = t.size
     E = np.zeros((n, len(blocks), L + 1))
@@ -218,24 +261,8 @@ def binned_cdf(
         k = np.searchsorted(t, u[idx], side="right")  # u_i < t_j  <=>  k_i <= j
         if below is not None:
             below[j] = np.cumsum(np.bincount(k, minlength=L + 1))
-        if chunk is None:
-            rows, ends = k, np.arange(1, L + 2)
-        else:
-            order = np.argsort(k, kind="stable")
-            counts = np.bincount(k, minlength=L + 1)
-            first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-            ends = np.cumsum(-(-counts // chunk))  # sub-bins through bin k
-            rank = np.empty(idx.size, dtype=np.int64)
-            rank[order] = np.arange(idx.size) - first[k[order]]
-            rows = (ends - (-(-counts // chunk)))[k] + rank // chunk
-        S = sparse.csr_matrix(
-            (np.ones(idx.size, dtype=B.dtype), (rows, np.arange(idx.size))),
-            shape=(int(ends[-1]), idx.size),
-        )
-        Z = np.zeros((int(ends[-1]) + 1, n))
-        Z[1:] = S @ B  # the weight of each (sub-)bin
-        np.cumsum(Z, axis=0, out=Z)
-        E[:, j, :] = Z[ends].T
+        S, ends = _bin_matrix(k, L, B.dtype, chunk)
+        E[:, j, :] = _bin_sums(S, ends, B).T
     return E
 
 
@@ -298,25 +325,34 @@ class _BoundCalibrated(Bound):
         """The explicit weights at ``gram`` (kept with it), or None: the per-stage solve.
 
         Kept when they fit :attr:`max_weight_bytes` (for a delta action kernel they are
-        the size of the query Gram).  They cost one solve per action block, the one the
-        effective sizes need anyway, and they give those sizes too.
+        the size of the query Gram), a block of :data:`ROWS` queries at a time:
+        ``[(rows, [(idx, B) per action]) per block]``, so that each stage's pass over
+        them works on one block (its bins, CDF, lookups and worst case) while it is in
+        cache.  They cost one solve per action block, the one the effective sizes need
+        anyway, and they give those sizes too.
         """
         store = per_gram(self, gram)
         key = ("weights", actions.tobytes())
         if key not in store:
             blocks = None
             dt = np.dtype(self.weight_dtype)
-            size = self.cme.weight_bytes(gram.shape[0], actions.shape[0]) // 8 * dt.itemsize
+            n, M = gram.shape[0], actions.shape[0]
+            size = self.cme.weight_bytes(n, M) // 8 * dt.itemsize
             if size <= self.max_weight_bytes:
-                blocks = self.cme.weight_blocks(actions, gram=gram, dtype=dt)
-                ne = np.zeros((gram.shape[0], actions.shape[0]))
+                blocks = []
+                ne = np.zeros((n, M))
                 slack = np.zeros_like(ne)
-                for j, (_, B) in enumerate(blocks):
-                    for lo in range(0, B.shape[1] if B.shape[0] else 0, ROWS):
-                        sl = slice(lo, min(B.shape[1], lo + ROWS))
-                        part = B[:, sl].astype(np.float64)
-                        ne[sl, j] = kish(part, axis=0)
-                        slack[sl, j] = np.abs(part).sum(axis=0)
+                for lo in range(0, n, ROWS):
+                    sl = slice(lo, min(n, lo + ROWS))
+                    part = self.cme.weight_blocks(
+                        actions, gram=row_block(gram, sl), block=ROWS, dtype=dt
+                    )
+                    for j, (_, B) in enumerate(part):
+                        if B.shape[0]:
+                            w = B.astype(np.float64)
+                            ne[sl, j] = kish(w, axis=0)
+                            slack[sl, j] = np.abs(w).sum(axis=0)
+                    blocks.append((sl, part))
                 u32 = float(np.finfo(dt).eps) / 2.0  # unit roundoff
                 eps = 0.0 if dt == np.float64 else 2.5 * (CHUNK + 2) * u32
                 store[("n_eff", actions.tobytes())] = ne
@@ -335,6 +371,16 @@ class _BoundCalibrated(Bound):
             self._neff_stats.append(out.ravel())
         return store[key]
 
+    def _table(self, gram, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Clopper–Pearson table's rows for the effective sizes at ``gram`` and the
+        offset of each query's row (:meth:`CPTable.prepare`): n_eff does not change from
+        stage to stage, so neither do they."""
+        store = per_gram(self, gram)
+        key = ("cp", self.alpha, actions.tobytes())
+        if key not in store:
+            store[key] = cp_table(self.alpha).prepare(self.n_eff(gram, actions))
+        return store[key]
+
     def worst_case(
         self, values, gram, actions, sense: Sense, *, support_values=None, needed=None
     ) -> WorstCase:
@@ -351,37 +397,71 @@ class _BoundCalibrated(Bound):
         n, M = gram.shape[0], actions.shape[0]
         if t.size == 0:  # every value at the anchor
             return WorstCase(np.full((n, M, 1), anchor))
+        L = t.size
         blocks = self._weights(gram, actions)
-        slack = None
-        if blocks is not None:
-            B0 = next((B for _, B in blocks if B.size), None)
-            single = B0 is not None and B0.dtype != np.float64
-            below = np.zeros((M, t.size + 1), dtype=np.int64)
-            E = binned_cdf(blocks, u, t, n, CHUNK if single else None, below)  # (n, M, L + 1)
-            if single:
-                slack = per_gram(self, gram)[("slack", actions.tobytes())]
-                empty = below[:, :-1] == 0  # exact zeros: no rounding to allow for
-                if self.cme.normalize:  # normalised weights sum to 1 but for float32 rounding
-                    tot = E[..., -1]
-                    tot[np.abs(tot - 1.0) <= 1e-4] = 1.0
-        else:
-            cols = np.empty((u.shape[0], t.size + 1))
+        table, offsets = self._table(gram, actions)
+        gaps = np.diff(t, prepend=0.0)
+        lower = np.empty((n, M))
+        if blocks is None:  # one embedding solve of the L + 1 indicator columns
+            cols = np.empty((u.shape[0], L + 1))
             cols[:, :-1] = u[:, None] < t[None, :]
             cols[:, -1] = 1.0
             E = self.cme.expect(cols, gram=gram, actions=actions)  # (n, M, L + 1)
-        ne = self.n_eff(gram, actions)
-        table = cp_table(self.alpha)
-        lower = np.empty((n, M))
-        for lo in range(0, n, ROWS):  # a few MB at a time, however many thresholds
-            sl = slice(lo, min(n, lo + ROWS))
-            up = None
-            if slack is not None:  # the float32 rounding, on the conservative side
-                exact = empty[None] & (E[sl][..., -1:] >= 1.0)  # 0 / total, no rounding
-                up = np.where(exact, 0.0, slack[sl][..., None])
-            F = _cdf(E[sl], up)
-            lower[sl] = band_lower(t, table.lookup(ne[sl], F))
+            for lo in range(0, n, ROWS):  # a few MB at a time, however many thresholds
+                sl = slice(lo, min(n, lo + ROWS))
+                F = _cdf(E[sl])
+                U = cp_table(self.alpha).lookup_prepared(table, offsets[sl], F)
+                lower[sl] = band_lower(t, U)
+        else:
+            single = any(B.dtype != np.float64 for _, B in blocks[0][1] if B.size)
+            slack = per_gram(self, gram)[("slack", actions.tobytes())] if single else None
+            # each action's bins at this stage (the same for every block of queries)
+            bins, first = [], np.zeros(M, dtype=np.int64)
+            for j, (idx, B) in enumerate(blocks[0][1]):
+                if not idx.size:
+                    bins.append(None)  # no data: E = 0, F = 1, the value's lower bound
+                    continue
+                k = np.searchsorted(t, u[idx], side="right")  # u_i < t_j  <=>  k_i <= j
+                # the first k.min() thresholds have no sample below: an exact 0 there
+                first[j] = int(k.min())
+                bins.append(_bin_matrix(k, L, B.dtype, CHUNK if single else None))
+            lookup = cp_table(self.alpha).lookup_prepared
+            for sl, part in blocks:
+                E = np.zeros((sl.stop - sl.start, M, L + 1))
+                for j, (_, B) in enumerate(part):
+                    if bins[j] is not None:
+                        E[:, j, :] = _bin_sums(*bins[j], B).T
+                F = self._band_cdf(E, slack, sl, first)
+                U = lookup(table, offsets[sl], F)
+                np.subtract(1.0, U, out=U)
+                lower[sl] = U @ gaps  # band_lower
         out = anchor + lower if sense == "inf" else anchor - lower
         return WorstCase(out[..., None])
+
+    def _band_cdf(self, E: np.ndarray, slack, sl: slice, first: np.ndarray) -> np.ndarray:
+        """The CDF (w, M, L) of a block of queries from its bin sums ``E`` (w, M, L + 1):
+        :func:`_cdf`, with the float32 rounding ``slack`` (n, M) added on the conservative
+        side except where the CDF is an exact 0 (below ``first`` (M,), every sample of the
+        action above the threshold, with total weight at least 1)."""
+        if slack is None:
+            return _cdf(E)
+        tot = E[..., -1]
+        if self.cme.normalize:  # normalised weights sum to 1 but for float32 rounding
+            tot[np.abs(tot - 1.0) <= 1e-4] = 1.0
+        total = E[..., -1:]
+        whole = total >= 1.0
+        if np.all(whole):
+            F = E[..., :-1] / total
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                F = np.where(
+                    whole, E[..., :-1] / np.where(whole, total, 1.0), E[..., :-1] + (1.0 - total)
+                )
+        F += slack[sl][..., None]
+        for j in np.flatnonzero(first):
+            head = F[:, j, : first[j]]
+            head[whole[:, j, 0]] = 0.0  # 0 / total: no rounding
+        return monotone_cdf(F)
 
     def diagnostics(self) -> dict[str, Any] | None:
         d: dict[str, Any] = {

@@ -180,20 +180,34 @@ class CPTable:
                     self._rows[i] = row
         return np.stack([self._rows[int(i)] for i in np.unique(idx)]) if len(idx) else None
 
-    def lookup(self, n: np.ndarray, F: np.ndarray) -> np.ndarray:
-        """CP⁺ at (n (...,), F (..., L)), conservatively from the table."""
+    def prepare(self, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What :meth:`lookup` needs of ``n`` (...,), to reuse for many ``F`` at the same n.
+
+        Returns the stacked rows of the distinct grid indices of ``n`` (flat) and, per
+        entry of ``n``, the offset of its row in them.
+        """
         idx = self.n_index(n)
         uniq, inv = np.unique(idx, return_inverse=True)
-        table = self.rows(uniq)
-        width = self.cells + 1
-        # flat index into the (rows, cells + 1) table: one take, no 2-D fancy indexing
-        col = np.clip(F, 0.0, 1.0) * self.cells
+        rows = self.rows(uniq)
+        table = np.zeros(0) if rows is None else rows.ravel()
+        return table, inv.reshape(idx.shape) * (self.cells + 1)
+
+    def lookup(self, n: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """CP⁺ at (n (...,), F (..., L)), conservatively from the table."""
+        table, offsets = self.prepare(n)
+        return self.lookup_prepared(table, offsets, np.clip(F, 0.0, 1.0))
+
+    def lookup_prepared(self, table: np.ndarray, offsets: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """:meth:`lookup` from :meth:`prepare`'s ``(table, offsets)`` (...,) and ``F`` (..., L)
+        already in [0, 1] (e.g. from :func:`monotone_cdf`)."""
+        # flat index into the (rows, cells + 1) table: one take, no 2-D fancy indexing;
+        # F in [0, 1] gives ceil(F cells - 1e-9) in [0, cells]
+        col = F * self.cells
         col -= 1e-9
         np.ceil(col, out=col)
-        np.clip(col, 0, self.cells, out=col)
         flat = col.astype(np.int64)
-        flat += (inv.reshape(idx.shape) * width)[..., None]
-        return np.take(table.ravel(), flat)
+        flat += offsets[..., None]
+        return np.take(table, flat)
 
 
 _TABLES: dict[tuple[float, float, int], CPTable] = {}
