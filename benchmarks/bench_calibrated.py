@@ -6,10 +6,12 @@ delta action kernel, bandwidth and λ by LOO), parsed and built through the libr
 normal path (:func:`_tcl_workload.tcl_workload`), its ``[ambiguity]`` replaced by
 ``nominal`` and by ``calibrated`` (confidence 0.95).  The embedding is fitted once
 (timed apart); each DP is run ``--repeats`` times, alternating, and the median is
-reported.  The first calibrated solve also fills the process's Clopper–Pearson table
-(:class:`kdrc.solvers.band.CPTable`); its time is printed separately ("first") and
-the ratio is given both with and without it.  Peak memory of each solve is traced
-with ``tracemalloc`` (numpy allocations included).
+reported, in wall-clock seconds and in the process's CPU seconds (``time.process_time``:
+on a shared machine the wall clock also counts the time other jobs held the cores, so
+the CPU ratio is the steadier one; both are printed).  The first calibrated solve also
+fills the process's Clopper–Pearson table (:class:`kdrc.solvers.band.CPTable`); its
+time is printed separately ("first") and the ratio is given both with and without it.
+Peak memory of each solve is traced with ``tracemalloc`` (numpy allocations included).
 
 Run:  .venv/bin/python benchmarks/bench_calibrated.py [--samples 7000] [--threads 1]
       [--repeats 3]
@@ -31,11 +33,13 @@ from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a
 from kdrc.control.dp import solve
 
 
-def _timed(problem, cme, amb, points):
+def _timed(problem, cme, amb, points, cpu: dict | None = None, name: str = ""):
     tracemalloc.start()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = solve(problem, cme, amb, points=points)
     sec = time.perf_counter() - t0
+    if cpu is not None:
+        cpu.setdefault(name, []).append(time.process_time() - c0)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     return res, sec, peak
@@ -63,13 +67,15 @@ def main() -> None:
         first_name = f"calibrated (levels={levels[0]})"
         _, first, _ = _timed(problem, cme, sets[first_name], points)
         times: dict[str, list[float]] = {name: [] for name in sets}
+        cpu: dict[str, list[float]] = {}
         peaks: dict[str, int] = {}
         for _ in range(args.repeats):
             for name, amb in sets.items():
-                res, sec, peak = _timed(problem, cme, amb, points)
+                res, sec, peak = _timed(problem, cme, amb, points, cpu, name)
                 times[name].append(sec)
                 peaks[name] = max(peaks.get(name, 0), peak)
     med = {k: statistics.median(v) for k, v in times.items()}
+    cmed = {k: statistics.median(v) for k, v in cpu.items()}
     print(
         f"TCL m = {cme.transitions_.m}, {problem.action_array.shape[0]} actions, "
         f"{problem.horizon} stages, {points.shape[0]} points, {args.threads} thread(s); "
@@ -78,12 +84,14 @@ def main() -> None:
     for name in times:
         print(
             f"{name:>10}: median {med[name]:.2f} s over {args.repeats} "
-            f"({', '.join(f'{t:.2f}' for t in times[name])}); peak {peaks[name] / 2**20:.0f} MiB"
+            f"({', '.join(f'{t:.2f}' for t in times[name])}); CPU median {cmed[name]:.2f} s "
+            f"({', '.join(f'{t:.2f}' for t in cpu[name])}); peak {peaks[name] / 2**20:.0f} MiB"
         )
     print(f"{first_name}, first solve (fills the CP table): {first:.2f} s")
     for name in list(sets)[1:]:
         print(
-            f"ratio {name} / nominal: {med[name] / med['nominal']:.2f}; "
+            f"ratio {name} / nominal: {med[name] / med['nominal']:.2f} (wall), "
+            f"{cmed[name] / cmed['nominal']:.2f} (CPU); "
             f"memory ratio {peaks[name] / peaks['nominal']:.2f}"
         )
     print(f"first solve / nominal: {first / med['nominal']:.2f}")

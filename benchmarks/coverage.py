@@ -136,8 +136,9 @@ def merge(paths: list[str], out: str, label: str) -> None:
         parts = [r for d in docs for r in d["rows"] if r["method"] == row["method"]]
         k = np.array([r["datasets"] for r in parts], dtype=float)
         new = {"method": row["method"], "datasets": int(k.sum())}
-        for key in ("coverage", "strict", "ratio", "value", "loss", "seconds"):
-            new[key] = float(np.dot(k, [r[key] for r in parts]) / k.sum())
+        for key in ("coverage", "strict", "ratio", "value", "loss", "seconds", "truth_seconds"):
+            if all(key in r for r in parts):
+                new[key] = float(np.dot(k, [r[key] for r in parts]) / k.sum())
         merged.append(new)
     doc = dict(label=label or docs[0]["label"], merged=paths, rows=merged)
     Path(out).write_text(json.dumps(doc, indent=1))
