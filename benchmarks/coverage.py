@@ -378,6 +378,7 @@ def summarise(rows, seconds, optimum, args, truth_s=None) -> list[dict]:
                 seconds=seconds[name] / len(pairs),
             )
         )
+        out_rows[-1]["ratios"] = [float(r.mean() / t.mean()) for r, t in pairs]  # per data set
         if truth_s:  # the exact evaluation of the returned policy, per data set
             out_rows[-1]["truth_seconds"] = truth_s.get(name, 0.0) / len(pairs)
     if args.json:
