@@ -139,6 +139,8 @@ def merge(paths: list[str], out: str, label: str) -> None:
         for key in ("coverage", "strict", "ratio", "value", "loss", "seconds", "truth_seconds"):
             if all(key in r for r in parts):
                 new[key] = float(np.dot(k, [r[key] for r in parts]) / k.sum())
+        if all("ratios" in r for r in parts):
+            new["ratios"] = [x for r in parts for x in r["ratios"]]
         merged.append(new)
     doc = dict(label=label or docs[0]["label"], merged=paths, rows=merged)
     Path(out).write_text(json.dumps(doc, indent=1))
