@@ -77,10 +77,9 @@ def export_policy(
         axes = check_axes(grid, d)
         mesh = np.meshgrid(*axes, indexing="ij")
         P = np.column_stack([m.reshape(-1) for m in mesh])
-        table = np.empty((N, *(len(a) for a in axes)), dtype=np.int64)
-        for k in range(N):
-            _, idx = result.evaluate(P, k)
-            table[k] = idx[:, r].reshape(table.shape[1:])
+        # every stage from one query Gram (and one set of the set's weights) per block
+        _, idx = result.evaluate_stages(P)  # (N, n, R)
+        table = idx[:, :, r].reshape((N, *(len(a) for a in axes)))
     return write_policy(
         path,
         axes,
