@@ -55,7 +55,7 @@ from kdrc.ambiguity.calibration import check_confidence
 from kdrc.core.errors import InputError
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import Delta
-from kdrc.solvers.band import band_lower, cp_table, kish, monotone_cdf
+from kdrc.solvers.band import band_lower, cp_table, monotone_cdf
 
 __all__ = ["Calibrated", "backup_level", "min_transitions"]
 
@@ -226,9 +226,14 @@ def _bin_matrix(k: np.ndarray, L: int, dtype, chunk: int | None):
 
 def _bin_sums(S, ends: np.ndarray, B: np.ndarray) -> np.ndarray:
     """``Σ_{k_i <= j} B_i`` (L + 1, columns of B): the (sub-)bins' sums in B's dtype, then
-    their cumulative sum in float64."""
-    Z = np.zeros((int(ends[-1]) + 1, B.shape[1]))
-    np.cumsum(S @ B, axis=0, dtype=np.float64, out=Z[1:])
+    their cumulative sum in float64 (row by row: ``np.cumsum`` along the first axis of a
+    C-ordered array strides across memory and took twice as long; the sums are the same,
+    sequential, in the same order)."""
+    P = S @ B
+    Z = np.empty((P.shape[0] + 1, B.shape[1]))
+    Z[0] = 0.0
+    for r in range(P.shape[0]):
+        np.add(Z[r], P[r], out=Z[r + 1])
     return Z[ends]
 
 
@@ -348,10 +353,12 @@ class _BoundCalibrated(Bound):
                         actions, gram=row_block(gram, sl), block=ROWS, dtype=dt
                     )
                     for j, (_, B) in enumerate(part):
-                        if B.shape[0]:
+                        if B.shape[0]:  # Kish's n_eff and Σ|β| of the stored weights
                             w = B.astype(np.float64)
-                            ne[sl, j] = kish(w, axis=0)
-                            slack[sl, j] = np.abs(w).sum(axis=0)
+                            s1, s2 = w.sum(axis=0), np.einsum("ij,ij->j", w, w)
+                            with np.errstate(divide="ignore", invalid="ignore"):
+                                ne[sl, j] = np.where(s2 > 0, s1 * s1 / np.where(s2 > 0, s2, 1), 0)
+                            slack[sl, j] = np.abs(w, out=w).sum(axis=0)
                     blocks.append((sl, part))
                 u32 = float(np.finfo(dt).eps) / 2.0  # unit roundoff
                 eps = 0.0 if dt == np.float64 else 2.5 * (CHUNK + 2) * u32
