@@ -108,6 +108,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
             f"fit {run['fit_s']:.1f} s, solve {run['solve_s']:.1f} s, MC {run['mc_s']:.1f} s",
             flush=True,
         )
+        if args.json:  # rewritten after every data set: a stopped run keeps what it did
+            doc = dict(args={k: str(v) for k, v in vars(args).items()}, runs=runs)
+            args.json.write_text(json.dumps(doc, indent=1))
     mae = np.array([r["mae"] for r in runs])
     signed = np.array([r["signed"] for r in runs])
     print(
@@ -116,9 +119,6 @@ def main(argv: list[str] | None = None) -> list[dict]:
         f"{mae.std(ddof=1) if len(runs) > 1 else 0:.4f} (range {mae.min():.4f}–{mae.max():.4f}),"
         f" signed {signed.mean():+.4f} ± {signed.std(ddof=1) if len(runs) > 1 else 0:.4f}"
     )
-    if args.json:
-        doc = dict(args={k: str(v) for k, v in vars(args).items()}, runs=runs)
-        args.json.write_text(json.dumps(doc, indent=1))
     return runs
 
 
