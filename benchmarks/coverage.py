@@ -28,6 +28,13 @@ mean over data sets of mean_x robust / mean_x true.  ``--json`` writes the rows,
 one or more such JSON files.  ``--noise t3`` / ``laplace``: a heavy-tailed law with
 the same standard deviation.
 
+Cross-fitted certificates (issue 16, against the optimiser's curse): ``crossfit`` splits
+each data set into two halves (seeded by ``--seed`` + the data set's index), chooses the
+policy with the nominal DP on one half and certifies it with ``calibrated`` (each
+confidence) on the other (:func:`kdrc.control.crossfit.evaluate_policy`, the policy's
+robust value); ``crossfit-cal`` chooses it with ``calibrated`` on the first half.  The
+truth is the exact value of that policy, as for the other methods.
+
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
       .venv/bin/python benchmarks/coverage.py --frontier out.png rows1.json rows2.json
       .venv/bin/python benchmarks/coverage.py --merge all.json part1.json part2.json
@@ -38,6 +45,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +54,18 @@ from threadpoolctl import threadpool_limits
 
 import kdrc
 from kdrc.ambiguity import AMBIGUITY_SETS
+from kdrc.control.crossfit import evaluate_policy, split_folds
 from kdrc.reference.groundtruth import embedding_error, grid_dp, grid_dp_nd
+
+
+@dataclass(frozen=True)
+class CrossFit:
+    """Cross-fitted certificate: the policy chosen by ``choose`` on one half of the data
+    (seeded split), its value certified by ``certify`` on the other half
+    (:func:`kdrc.control.crossfit.evaluate_policy`)."""
+
+    choose: object
+    certify: object
 
 
 def noise_law(kind: str, sd: float):
@@ -77,6 +96,8 @@ def frontier(paths: list[str], out: str) -> None:
         "mmd-support": "D",
         "moment": "^",
         "calibrated": "*",
+        "crossfit": "P",
+        "crossfit-cal": "X",
     }
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     seen: set[str] = set()
@@ -167,6 +188,10 @@ def methods(
     out: dict[str, object] = {"nominal": kdrc.Nominal()}
     for c in confidences or (confidence,):
         out[f"calibrated@{c}"] = kdrc.Calibrated(confidence=c)
+        out[f"crossfit@{c}"] = CrossFit(kdrc.Nominal(), kdrc.Calibrated(confidence=c))
+        out[f"crossfit-cal@{c}"] = CrossFit(
+            kdrc.Calibrated(confidence=c), kdrc.Calibrated(confidence=c)
+        )
     common = dict(radii="auto", confidence=confidence, replicates=replicates, seed=seed)
     out["mmd-ball"] = kdrc.MMDBall(**common)
     if "mmd-support" in AMBIGUITY_SETS:
@@ -226,7 +251,9 @@ def main() -> None:
     p.add_argument(
         "--methods",
         default="nominal,mmd-ball,mmd-support,moment",
-        help="comma list of: nominal, mmd-ball, mmd-support, moment, moment-system",
+        help="comma list of: nominal, mmd-ball, mmd-support, moment, moment-system, "
+        "calibrated, crossfit (policy by nominal on one half, certified by calibrated on the "
+        "other), crossfit-cal (policy by calibrated on one half)",
     )
     args = p.parse_args()
     if args.frontier:
@@ -294,11 +321,22 @@ def main() -> None:
             )
             wanted = args.methods.split(",")
             chosen = {n: a for n, a in chosen.items() if n.split(" ")[0].split("@")[0] in wanted}
+            halves = None  # one split per data set, shared by the cross-fitted methods
+            if any(isinstance(a, CrossFit) for a in chosen.values()):
+                split = split_folds(data.m, 2, seed=args.seed + k)
+                halves = [embedding(data.subset(i)) for i in split]  # fitted untimed, as cme
             for name, amb in chosen.items():
                 tm = time.perf_counter()
-                res = kdrc.solve(problem, cme, amb, points=grid)
+                if isinstance(amb, CrossFit):
+                    res = kdrc.solve(problem, halves[0], amb.choose, points=grid)
+                    cert = evaluate_policy(
+                        problem, halves[1], res.policy_fn(), amb.certify, points=grid
+                    )
+                    robust = cert.values[0, 0][inside]
+                else:
+                    res = kdrc.solve(problem, cme, amb, points=grid)
+                    robust = res.values[0, 0][inside]
                 seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - tm
-                robust = res.values[0, 0][inside]
                 truth = exact(res.policy_fn()).value(xs)
                 rows.setdefault(name, []).append((robust, truth))
                 if res.calibration is not None and not radii[k:]:
