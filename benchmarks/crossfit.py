@@ -4,7 +4,9 @@ For each fresh data set (seeds ``--seed0, --seed0 + 1, ...``; the same data as
 ``benchmarks/accuracy.py``): the library defaults fitted to all the data and
 ``kdrc.solve`` (the ordinary nominal value), and
 :func:`kdrc.control.crossfit.solve_crossfit` on the same data (two folds, split with the
-data set's seed; each fold's embedding with the same defaults, selection run per fold).
+data set's seed; each fold's embedding with the same defaults, selection run per fold),
+and the same with ``rule="mean"`` (``crossfit-mean``: the best of the two folds' mean
+Q-values, no cross: the control that tells the max's bias from the halved data).
 Per method, over the output points in S: the MAE and the mean signed error against the
 exact optimal value (``kdrc.grid_dp``, 3000 cells), and the policy loss: the exact optimal
 value minus the exact value of the returned policy (``kdrc.grid_dp(policy=...)`` on
@@ -31,10 +33,10 @@ import kdrc
 from accuracy import ground_truth, make_case
 from kdrc.control.crossfit import solve_crossfit
 
-METHODS = ("ordinary", "crossfit")
+METHODS = ("ordinary", "crossfit", "crossfit-mean")
 
 
-def one(case, seed: int, folds: int, cells: int, optimum_cells: np.ndarray) -> dict:
+def one(case, seed: int, folds: int, cells: int, methods: tuple[str, ...]) -> dict:
     data = kdrc.sample_transitions(
         case.system, case.samples, lower=case.lower, upper=case.upper, seed=seed
     )
@@ -45,7 +47,13 @@ def one(case, seed: int, folds: int, cells: int, optimum_cells: np.ndarray) -> d
     t1 = time.perf_counter()
     cf = solve_crossfit(case.problem, data, folds=folds, seed=seed, points=case.points)
     t2 = time.perf_counter()
-    for name, r, secs in (("ordinary", res, t1 - t0), ("crossfit", cf, t2 - t1)):
+    runs = [("ordinary", res, t1 - t0), ("crossfit", cf, t2 - t1)]
+    if "crossfit-mean" in methods:
+        mean = solve_crossfit(
+            case.problem, data, folds=folds, seed=seed, points=case.points, rule="mean"
+        )
+        runs.append(("crossfit-mean", mean, time.perf_counter() - t2))
+    for name, r, secs in runs:
         ev = kdrc.grid_dp(
             case.system,
             case.problem,
@@ -67,7 +75,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--folds", type=int, default=2)
     p.add_argument("--cells", type=int, default=2000, help="policy-evaluation cells")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--no-mean", action="store_true", help="skip the 'mean' rule (the control)")
     args = p.parse_args(argv)
+    methods = METHODS[:2] if args.no_mean else METHODS
     t_all = time.perf_counter()
     rows = []
     with threadpool_limits(1):
@@ -80,12 +90,12 @@ def main(argv: list[str] | None = None) -> None:
             opt = kdrc.grid_dp(
                 case.system, case.problem, case.lower[0], case.upper[0], cells=args.cells
             ).value(case.points)
-            per = {k: [] for k in METHODS}
+            per = {k: [] for k in methods}
             for i in range(args.datasets):
                 seed = args.seed0 + i
-                r = one(case, seed, args.folds, args.cells, opt)
+                r = one(case, seed, args.folds, args.cells, methods)
                 msg = []
-                for k in METHODS:
+                for k in methods:
                     v, ev = r[k]["values"], r[k]["policy_truth"]
                     e = (v - truth)[inside]
                     loss = (opt - ev)[inside]
@@ -112,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
                     partial["partial"] = {"row": name, "per": per, "truth": truth.tolist()}
                     args.json.write_text(json.dumps(partial))
             summary = {"row": name, "label": case.label, "m": case.samples}
-            for k in METHODS:
+            for k in methods:
                 a = {f: np.array([q[f] for q in per[k]]) for f in per[k][0] if f != "values"}
                 summary[k] = {
                     "mae": float(a["mae"].mean()),
@@ -140,7 +150,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     for s in rows:
-        for k in METHODS:
+        for k in [k for k in METHODS if k in s]:
             q = s[k]
             print(
                 f"| {s['label']}, m = {s['m']} | {k} | {args.datasets} | {q['mae']:.4f} ± "

@@ -90,8 +90,16 @@ def test_two_folds_against_explicit_weights(data):
     np.testing.assert_allclose(cf.sample_values[:, :, 0], V[:, :m], rtol=0, atol=1e-10)
     # the values at the output points are what evaluate gives there
     np.testing.assert_allclose(cf.value(POINTS)[:, 0], cf.values[0, 0], rtol=0, atol=1e-12)
-    # it lies below the max of the folds' mean Q at each stage (the folds' own max ≥ it)
-    assert np.all(cf.values[0, 0] <= V[0, m:] + 1e-12)
+    # from the same next values it lies below the best of the folds' mean Q-values, and
+    # the "mean" rule is that best
+    qa, qb = (w @ V[1, :m] for w in W)
+    mean_max = PROBLEM.stage_values(0.5 * (qa + qb).max(axis=1), terms)[m:]
+    assert np.all(cf.values[0, 0] <= mean_max + 1e-12)
+    assert np.any(cf.values[0, 0] < mean_max - 1e-6)
+    mean = solve_crossfit(PROBLEM, data, fixed_cme(), folds=2, seed=3, points=POINTS, rule="mean")
+    W2 = [0.5 * (W[0] + W[1])]
+    V2 = explicit_values(PROBLEM, W2, terms, lambda k, qs: qs[0].max(axis=1))
+    np.testing.assert_allclose(mean.values[0], V2[:, m:], rtol=0, atol=1e-10)
     assert cf.metadata["crossfit"]["fold_sizes"] == [300, 300]
     with pytest.raises(InputError, match="cannot be saved"):
         cf.save("unused")
@@ -160,6 +168,8 @@ def test_bad_input(data):
         evaluate_policy(PROBLEM, cme, lambda k, X: np.full((X.shape[0], 1), 0.5))
     with pytest.raises(InputError, match="callable"):
         evaluate_policy(PROBLEM, cme, "greedy")
+    with pytest.raises(InputError, match="rule"):
+        solve_crossfit(PROBLEM, data, fixed_cme(), rule="max")
     with pytest.raises(InputError, match="at least 2 folds"):
         solve_crossfit(PROBLEM, data, fixed_cme(), folds=[np.arange(10)])
     with pytest.raises(InputError, match="outside"):

@@ -79,13 +79,17 @@ def _fold_indices(folds, m: int, seed: int) -> list[np.ndarray]:
     return out
 
 
-def _double_step(problem: Problem, folds, v_rows: np.ndarray, grams, terms, actions):
+def _double_step(
+    problem: Problem, folds, v_rows: np.ndarray, grams, terms, actions, rule: str = "double"
+):
     """The cross-fitted backup at a batch of queries: values (n,) and policy (n,).
 
     ``folds``: (bound, rows) per fold, ``rows`` the positions of that fold's next states
-    in ``v_rows`` (the next stage's values).  Fold f's Q-values choose
+    in ``v_rows`` (the next stage's values).  ``rule = "double"``: fold f's Q-values choose
     ``a_f = argbest_a Q_f``; the mean of the other folds' Q-values evaluates it; the value
-    is the mean over f.  The policy is the best action of the folds' mean Q-values.
+    is the mean over f.  ``rule = "mean"``: the best of the folds' mean Q-values (the same
+    embeddings without the cross: the control).  The policy is the best action of the
+    folds' mean Q-values.
     """
     qs = []
     for (bound, rows), gram in zip(folds, grams, strict=True):
@@ -94,13 +98,15 @@ def _double_step(problem: Problem, folds, v_rows: np.ndarray, grams, terms, acti
     Q = np.stack(qs)  # (F, n, M)
     F = Q.shape[0]
     total = Q.sum(axis=0)
+    best_mean, policy = problem.best(total / F)
+    if rule == "mean":
+        return problem.stage_values(best_mean[:, None], terms)[:, 0], policy
     value = np.zeros(Q.shape[1])
     for f in range(F):
         _, a_f = problem.best(Q[f])
         others = (total - Q[f]) / (F - 1)
         value += np.take_along_axis(others, a_f[:, None], 1)[:, 0]
     value /= F
-    _, policy = problem.best(total / F)
     return problem.stage_values(value[:, None], terms)[:, 0], policy
 
 
@@ -120,6 +126,7 @@ class CrossFitResult(DPResult):
     fold_cmes: tuple[ConditionalMeanEmbedding, ...] = ()
     fold_index: tuple[np.ndarray, ...] = ()
     sample_index: np.ndarray | None = None
+    rule: str = "double"
 
     def _fold_rows(self):
         return [
@@ -151,6 +158,7 @@ class CrossFitResult(DPResult):
                 grams,
                 terms.rows(sl),
                 self.problem.action_array,
+                self.rule,
             )
             vals[sl, 0], idx[sl, 0] = v, p
         return vals, idx
@@ -170,6 +178,7 @@ def solve_crossfit(
     folds: int | Sequence[np.ndarray] = 2,
     seed: int = 0,
     points=None,
+    rule: str = "double",
 ) -> CrossFitResult:
     """The cross-fitted ("double") nominal DP.
 
@@ -200,6 +209,11 @@ def solve_crossfit(
         Seed of the split.
     points : (G, d) array, optional
         Output points.
+    rule : {"double", "mean"}
+        ``"double"`` (the default): the cross-fitted backup above.  ``"mean"``:
+        ``max_a mean_f Q_f`` (the folds' embeddings averaged, no cross; a control that
+        separates the max's bias from the folds' smaller data).  At each stage, from the
+        same next values, the double value is at most the mean one.
 
     Returns
     -------
@@ -215,6 +229,8 @@ def solve_crossfit(
         raise InputError(f"unknown problem type {type(problem).__name__}")
     if not isinstance(transitions, Transitions):
         raise InputError("solve_crossfit expects a kdrc.Transitions object")
+    if rule not in ("double", "mean"):
+        raise InputError(f"rule must be 'double' or 'mean', got {rule!r}")
     template = estimator if estimator is not None else ConditionalMeanEmbedding()
     index = _fold_indices(folds, transitions.m, seed)
     actions = problem.action_array
@@ -236,7 +252,7 @@ def solve_crossfit(
     pol = np.empty((N, G), dtype=np.int64)
     V[N] = terms.terminal
     for k in range(N - 1, -1, -1):
-        V[k], p = _double_step(problem, fold_rows, V[k + 1, :u], grams, terms, actions)
+        V[k], p = _double_step(problem, fold_rows, V[k + 1, :u], grams, terms, actions, rule)
         pol[k] = p[u:]
     return CrossFitResult(
         problem=problem,
@@ -251,10 +267,12 @@ def solve_crossfit(
         fold_cmes=tuple(cmes),
         fold_index=tuple(index),
         sample_index=used,
+        rule=rule,
         metadata={
             **run_metadata(),
             "solve_seconds": round(time.perf_counter() - t0, 6),
             "crossfit": {
+                "rule": rule,
                 "folds": len(index),
                 "seed": int(seed),
                 "fold_sizes": [int(i.size) for i in index],
