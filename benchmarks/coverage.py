@@ -30,6 +30,13 @@ the same standard deviation.  ``--methods imdp --imdp-cells 30,60,120`` measures
 construction (b), the interval MDP on cells (:func:`kdrc.solve_imdp`), one row per
 (confidence, cell count).
 
+Cross-fitted certificates (issue 16, against the optimiser's curse): ``crossfit`` splits
+each data set into two halves (seeded by ``--seed`` + the data set's index), chooses the
+policy with the nominal DP on one half and certifies it with ``calibrated`` (each
+confidence) on the other (:func:`kdrc.control.crossfit.evaluate_policy`, the policy's
+robust value); ``crossfit-cal`` chooses it with ``calibrated`` on the first half.  The
+truth is the exact value of that policy, as for the other methods.
+
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
       .venv/bin/python benchmarks/coverage.py --frontier out.png rows1.json rows2.json
       .venv/bin/python benchmarks/coverage.py --merge all.json part1.json part2.json
@@ -40,6 +47,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +56,18 @@ from threadpoolctl import threadpool_limits
 
 import kdrc
 from kdrc.ambiguity import AMBIGUITY_SETS
+from kdrc.control.crossfit import evaluate_policy, split_folds
 from kdrc.reference.groundtruth import embedding_error, grid_dp, grid_dp_nd
+
+
+@dataclass(frozen=True)
+class CrossFit:
+    """Cross-fitted certificate: the policy chosen by ``choose`` on one half of the data
+    (seeded split), its value certified by ``certify`` on the other half
+    (:func:`kdrc.control.crossfit.evaluate_policy`)."""
+
+    choose: object
+    certify: object
 
 
 def noise_law(kind: str, sd: float):
@@ -80,6 +99,8 @@ def frontier(paths: list[str], out: str) -> None:
         "moment": "^",
         "calibrated": "*",
         "imdp": "P",
+        "crossfit": "P",
+        "crossfit-cal": "X",
     }
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     seen: set[str] = set()
@@ -175,6 +196,11 @@ def methods(
     for c in confidences or (confidence,):
         out[f"calibrated@{c}"] = kdrc.Calibrated(confidence=c)
     for c in confidences or (confidence,):
+        out[f"crossfit@{c}"] = CrossFit(kdrc.Nominal(), kdrc.Calibrated(confidence=c))
+        out[f"crossfit-cal@{c}"] = CrossFit(
+            kdrc.Calibrated(confidence=c), kdrc.Calibrated(confidence=c)
+        )
+    for c in confidences or (confidence,):
         for cells in imdp_cells:
             out[f"imdp@{c} ({cells} cells)"] = kdrc.IntervalMDP(confidence=c, cells=cells)
     # the MMD sets at the bootstrap radius of each confidence (the frontier's points);
@@ -242,7 +268,8 @@ def main() -> None:
         "--methods",
         default="nominal,mmd-ball,mmd-support,moment",
         help="comma list of: nominal, calibrated, imdp, mmd-ball, mmd-support, moment, "
-        "moment-system",
+        "moment-system, crossfit (policy by nominal on one half, certified by calibrated on "
+        "the other), crossfit-cal (policy by calibrated on one half)",
     )
     p.add_argument(
         "--imdp-cells",
@@ -320,18 +347,31 @@ def main() -> None:
             )
             wanted = args.methods.split(",")
             chosen = {n: a for n, a in chosen.items() if n.split(" ")[0].split("@")[0] in wanted}
+            halves = None  # one split per data set, shared by the cross-fitted methods
+            if any(isinstance(a, CrossFit) for a in chosen.values()):
+                split = split_folds(data.m, 2, seed=args.seed + k)
+                halves = [embedding(data.subset(i)) for i in split]  # fitted untimed, as cme
             for name, amb in chosen.items():
                 tm = time.perf_counter()
-                if isinstance(amb, kdrc.IntervalMDP):
+                if isinstance(amb, CrossFit):
+                    res = kdrc.solve(problem, halves[0], amb.choose, points=grid)
+                    cert = evaluate_policy(
+                        problem, halves[1], res.policy_fn(), amb.certify, points=grid
+                    )
+                    robust = cert.values[0, 0][inside]
+                elif isinstance(amb, kdrc.IntervalMDP):
                     res = kdrc.solve_imdp(problem, cme, amb, points=grid)
+                    robust = res.values[0, 0][inside]
                 else:
                     res = kdrc.solve(problem, cme, amb, points=grid)
+                    robust = res.values[0, 0][inside]
                 seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - tm
-                robust = res.values[0, 0][inside]
                 # the returned policy at the cell centres for every stage in one pass (one
                 # query Gram and one set of weights, not one per stage): the same actions
                 te = time.perf_counter()
-                truth = exact(res.policy_fn(states=cells_x)).value(xs)
+                # (an interval MDP's policy is a lookup on its cells already)
+                fn = res.policy_fn() if isinstance(amb, kdrc.IntervalMDP) else None
+                truth = exact(fn or res.policy_fn(states=cells_x)).value(xs)
                 truth_s[name] = truth_s.get(name, 0.0) + time.perf_counter() - te
                 rows.setdefault(name, []).append((robust, truth))
                 if getattr(res, "calibration", None) is not None and not radii[k:]:
