@@ -99,7 +99,7 @@ def frontier(paths: list[str], out: str) -> None:
         "moment": "^",
         "calibrated": "*",
         "imdp": "P",
-        "crossfit": "P",
+        "crossfit": "h",
         "crossfit-cal": "X",
     }
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
