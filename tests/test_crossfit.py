@@ -174,3 +174,27 @@ def test_bad_input(data):
         solve_crossfit(PROBLEM, data, fixed_cme(), folds=[np.arange(10)])
     with pytest.raises(InputError, match="outside"):
         solve_crossfit(PROBLEM, data, fixed_cme(), folds=[np.arange(10), np.array([data.m])])
+
+
+def test_tabulated_policy_and_stage_values_apply_each_results_own_backup(data):
+    """``policy_fn(states=X)`` and ``evaluate_stages`` (what the coverage benchmark, the
+    exported policy table and the exact DP of a policy use) give, at every stage, what
+    ``evaluate`` gives: the cross-fitted backup for a CrossFitResult, the fixed policy for
+    a PolicyValue — not the plain max-over-actions backup of the base class."""
+    cf = solve_crossfit(PROBLEM, data, fixed_cme(), folds=2, seed=3, points=POINTS)
+    pv = evaluate_policy(
+        PROBLEM, fixed_cme().fit(data), lambda k, X: np.ones((X.shape[0], 1)), points=POINTS
+    )
+    X = np.linspace(19.0, 22.0, 9)[:, None]
+    for res in (cf, pv):
+        vals, idx = res.evaluate_stages(X)
+        assert vals.shape[0] == idx.shape[0] == PROBLEM.horizon
+        table = res.policy_fn(states=X)
+        plain = res.policy_fn()
+        for k in range(PROBLEM.horizon):
+            v, i = res.evaluate(X, k)
+            np.testing.assert_array_equal(vals[k], v)
+            np.testing.assert_array_equal(idx[k], i)
+            np.testing.assert_array_equal(table(k, X), plain(k, X))
+    # the fixed policy's action is 1 everywhere, which the max would not always pick
+    assert np.all(pv.evaluate_stages(X)[1] == 1)
