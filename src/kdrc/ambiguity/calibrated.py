@@ -51,7 +51,7 @@ from kdrc.ambiguity.base import (
     register,
     row_block,
 )
-from kdrc.ambiguity.calibration import check_confidence
+from kdrc.ambiguity.calibration import check_confidence, check_level
 from kdrc.core.errors import InputError
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import Delta
@@ -144,12 +144,7 @@ class Calibrated:
     def __post_init__(self) -> None:
         check_confidence(self.confidence)
         if self.level is not None:
-            lv = float(self.level)
-            if not np.isfinite(lv) or not 0.0 < lv < 1.0:
-                raise InputError(
-                    f"level (the per-backup miss probability α) must lie strictly between "
-                    f"0 and 1, got {self.level!r}"
-                )
+            check_level(self.level, "per-backup")
         if isinstance(self.levels, bool) or int(self.levels) != self.levels or self.levels < 2:
             raise InputError(f"levels must be an integer >= 2, got {self.levels!r}")
 

@@ -83,6 +83,18 @@ def check_confidence(confidence: float) -> float:
     return c
 
 
+def check_level(level: float, what: str) -> float:
+    """A per-backup (or per-interval) miss probability α must lie in (0, 1); ``what``
+    names it in the message (e.g. ``"per-backup"``)."""
+    lv = float(level)
+    if not np.isfinite(lv) or not 0.0 < lv < 1.0:
+        raise InputError(
+            f"level (the {what} miss probability α) must lie strictly between "
+            f"0 and 1, got {level!r}"
+        )
+    return lv
+
+
 def default_queries(cme, n: int = 40, seed: int = 0) -> np.ndarray:
     """A random subset of the data's states (where the embedding is supported)."""
     X = cme.transitions_.states

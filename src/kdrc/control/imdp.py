@@ -44,7 +44,7 @@ import numpy as np
 from scipy import sparse
 
 from kdrc.ambiguity.calibrated import backup_level, min_transitions
-from kdrc.ambiguity.calibration import check_confidence
+from kdrc.ambiguity.calibration import check_confidence, check_level
 from kdrc.core.errors import InputError
 from kdrc.core.problems import Box, Problem, ReachAvoidProblem, SafetyProblem
 from kdrc.core.provenance import run_metadata
@@ -116,12 +116,7 @@ class IntervalMDP:
     def __post_init__(self) -> None:
         check_confidence(self.confidence)
         if self.level is not None:
-            lv = float(self.level)
-            if not np.isfinite(lv) or not 0.0 < lv < 1.0:
-                raise InputError(
-                    f"level (the per-interval miss probability α) must lie strictly between "
-                    f"0 and 1, got {self.level!r}"
-                )
+            check_level(self.level, "per-interval")
         cells = (self.cells,) if np.ndim(self.cells) == 0 else tuple(self.cells)
         for c in cells:
             if isinstance(c, bool) or not isinstance(c, int | np.integer) or c < 1:
