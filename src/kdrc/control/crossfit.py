@@ -110,21 +110,25 @@ def _double_step(
     return problem.stage_values(value[:, None], terms)[:, 0], policy
 
 
-def _stages_by_evaluate(result, states, stages, max_bytes: int):
-    """:meth:`DPResult.evaluate_stages` for a result whose :meth:`evaluate` applies its own
-    backup: that ``evaluate`` at each stage, stacked (the base class's shared-Gram route
-    would apply the plain max-over-actions backup)."""
-    stages = tuple(range(result.horizon)) if stages is None else tuple(stages)
-    X = as_matrix(states, "states", result.cme.transitions_.state_dim)
-    if not stages:
-        R = len(result.radii)
-        return np.empty((0, X.shape[0], R)), np.empty((0, X.shape[0], R), dtype=np.int64)
-    parts = [result.evaluate(X, k, max_bytes=max_bytes) for k in stages]
-    return np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts])
+class _OwnBackup(DPResult):
+    """A result whose :meth:`evaluate` applies its own backup (cross-fitted, or a fixed
+    policy): :meth:`evaluate_stages` stacks that ``evaluate`` at each stage, because the
+    base class's shared-Gram route would apply the plain max-over-actions backup."""
+
+    def evaluate_stages(self, states, stages=None, *, max_bytes: int = 256 * 2**20):
+        """What :meth:`evaluate` gives at each of ``stages`` (default 0..N-1), stacked:
+        values and policy indices, (len(stages), n, R) each."""
+        stages = tuple(range(self.horizon)) if stages is None else tuple(stages)
+        X = as_matrix(states, "states", self.cme.transitions_.state_dim)
+        if not stages:
+            R = len(self.radii)
+            return np.empty((0, X.shape[0], R)), np.empty((0, X.shape[0], R), dtype=np.int64)
+        parts = [self.evaluate(X, k, max_bytes=max_bytes) for k in stages]
+        return np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts])
 
 
 @dataclass(frozen=True, eq=False)
-class CrossFitResult(DPResult):
+class CrossFitResult(_OwnBackup):
     """The result of :func:`solve_crossfit`: a :class:`DPResult` whose backups are the
     cross-fitted ones.
 
@@ -146,11 +150,6 @@ class CrossFitResult(DPResult):
             (Nominal().bind(c), np.searchsorted(self.sample_index, idx))
             for c, idx in zip(self.fold_cmes, self.fold_index, strict=True)
         ]
-
-    def evaluate_stages(self, states, stages=None, *, max_bytes: int = 256 * 2**20):
-        """What :meth:`evaluate` gives at each of ``stages`` (default 0..N-1), stacked:
-        values and policy indices, (len(stages), n, R) each."""
-        return _stages_by_evaluate(self, states, stages, max_bytes)
 
     def evaluate(self, states, stage: int = 0, *, max_bytes: int = 256 * 2**20):
         """Values and policy indices at ``states`` and ``stage``: (n, 1) each."""
@@ -327,17 +326,12 @@ def _fixed_step(problem, bound, v_next, gram, actions, terms, index):
 
 
 @dataclass(frozen=True, eq=False)
-class PolicyValue(DPResult):
+class PolicyValue(_OwnBackup):
     """The result of :func:`evaluate_policy`: a :class:`DPResult` whose values are those
     of the fixed ``fixed_policy`` (``policy_index``: its action at the output points), and
     whose :meth:`evaluate` applies that policy, not the max over actions."""
 
     fixed_policy: Policy | None = None
-
-    def evaluate_stages(self, states, stages=None, *, max_bytes: int = 256 * 2**20):
-        """What :meth:`evaluate` gives at each of ``stages`` (default 0..N-1), stacked:
-        values and policy indices, (len(stages), n, R) each."""
-        return _stages_by_evaluate(self, states, stages, max_bytes)
 
     def evaluate(self, states, stage: int = 0, *, max_bytes: int = 256 * 2**20):
         """Values (n, R) and the policy's action indices (n, R) at ``states`` and ``stage``."""
