@@ -1,7 +1,9 @@
 """Accuracy of the ε = 0 (nominal) value against the exact ground truth, over fresh data sets.
 
 The Targets table of issue 14, measured with the library defaults
-(``ConditionalMeanEmbedding()`` fitted with the problem's actions, ``kdrc.solve``):
+(``ConditionalMeanEmbedding()`` fitted with the problem's actions, ``kdrc.solve``), or with
+``--estimator additive`` for the declared additive-noise model (``AdditiveNoiseModel()``
+fitted with the problem's actions, ``kdrc.solve_additive``):
 
 * ``tcl-normal``: TCL, N(0, 0.4²) noise, 18 transitions, m = 7000;
 * ``tcl-laplace``, ``tcl-t3``: the same with Laplace and Student-t (ν = 3) noise of the
@@ -144,12 +146,31 @@ def ground_truth(case: Case, di_cells: int) -> np.ndarray:
     return np.asarray(g.value(case.points))
 
 
-def one_dataset(case: Case, seed: int) -> dict:
-    """Fit the defaults to one fresh data set and solve: values at the points, timings."""
+def one_dataset(case: Case, seed: int, estimator: str = "cme") -> dict:
+    """Fit the estimator to one fresh data set and solve: values at the points, timings.
+
+    ``cme``: the library defaults (``ConditionalMeanEmbedding()``, ``kdrc.solve``);
+    ``additive``: the declared additive-noise model (``AdditiveNoiseModel()``,
+    ``kdrc.solve_additive``).
+    """
     t0 = time.perf_counter()
     data = kdrc.sample_transitions(
         case.system, case.samples, lower=case.lower, upper=case.upper, seed=seed
     )
+    if estimator == "additive":
+        model = kdrc.AdditiveNoiseModel().fit(data, actions=case.problem.action_array)
+        t1 = time.perf_counter()
+        res = kdrc.solve_additive(case.problem, model, points=case.points)
+        t2 = time.perf_counter()
+        chosen = [(s["length_scale_factor"], s["regularization"]) for s in model.selection_]
+        return {
+            "seed": seed,
+            "values": res.values[0, 0],
+            "fit_s": t1 - t0,
+            "solve_s": t2 - t1,
+            "lambda": [c[1] for c in chosen],
+            "state_kernel": f"additive: (factor, λ) per action and coordinate {chosen}",
+        }
     cme = kdrc.ConditionalMeanEmbedding().fit(data, actions=case.problem.action_array)
     t1 = time.perf_counter()
     res = kdrc.solve(case.problem, cme, points=case.points)
@@ -327,6 +348,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--plot", type=Path, default=None, help="write the error profile (PNG)")
     p.add_argument("--json", type=Path, default=None, help="write every number (JSON)")
+    p.add_argument(
+        "--estimator",
+        choices=("cme", "additive"),
+        default="cme",
+        help="cme: the library defaults; additive: AdditiveNoiseModel + solve_additive",
+    )
     p.add_argument("--paper-comparison", action="store_true")
     p.add_argument("--noise-sd", type=float, default=0.4, help="--paper-comparison only")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
@@ -343,8 +370,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
             truth = ground_truth(case, args.di_cells)
             t_truth = time.perf_counter() - t
             k = args.di_datasets if (name == "di" and args.di_datasets) else args.datasets
-            runs = [one_dataset(case, args.seed0 + i) for i in range(k)]
+            runs = [one_dataset(case, args.seed0 + i, args.estimator) for i in range(k)]
             row = summarise(case, truth, runs)
+            row["estimator"] = args.estimator
             row["truth_s"] = t_truth
             rows.append(row)
             print(

@@ -69,6 +69,7 @@ _EXPORTS: dict[str, str] = {
     ),
     **dict.fromkeys(("Nystrom", "RandomFourier"), "kdrc.kernels.features"),
     "ConditionalMeanEmbedding": "kdrc.embedding.cme",
+    **dict.fromkeys(("AdditiveNoiseModel", "ResidualCheckError"), "kdrc.embedding.additive"),
     **dict.fromkeys(("mean_embedding", "mmd"), "kdrc.embedding.mmd"),
     "RKHSNorm": "kdrc.embedding.rkhs",
     "clone": "kdrc.embedding.base",
@@ -81,6 +82,7 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("DPResult", "solve"), "kdrc.control.dp"),
     "load_result": "kdrc.control.result",
     **dict.fromkeys(("IMDPResult", "IntervalMDP", "solve_imdp"), "kdrc.control.imdp"),
+    **dict.fromkeys(("AdditiveResult", "solve_additive"), "kdrc.control.additive"),
     "load_policy": "kdrc.io.policy",
     **dict.fromkeys(("results_equal", "save_result"), "kdrc.control.store"),
     **dict.fromkeys(("Config", "load_config"), "kdrc.config"),
@@ -114,7 +116,9 @@ __all__ = [
     "CWH",
     "SYSTEMS",
     "TCL",
+    "AdditiveNoiseModel",
     "AdditiveNoiseSystem",
+    "AdditiveResult",
     "AutoAction",
     "Box",
     "Calibrated",
@@ -152,6 +156,7 @@ __all__ = [
     "RKHSNorm",
     "RandomFourier",
     "ReachAvoidProblem",
+    "ResidualCheckError",
     "ResourceError",
     "ResultError",
     "SafetyProblem",
@@ -180,6 +185,7 @@ __all__ = [
     "sample_transitions",
     "save_result",
     "solve",
+    "solve_additive",
     "solve_config",
     "solve_imdp",
     "tensor_grid",
@@ -209,6 +215,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from kdrc.ambiguity.nominal import Nominal
     from kdrc.config import Config, load_config
     from kdrc.config.toml import json_schema
+    from kdrc.control.additive import AdditiveResult, solve_additive
     from kdrc.control.dp import DPResult, solve
     from kdrc.control.imdp import IMDPResult, IntervalMDP, solve_imdp
     from kdrc.control.result import load_result
@@ -238,6 +245,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     )
     from kdrc.core.transitions import Transitions
     from kdrc.core.validation import check_is_fitted
+    from kdrc.embedding.additive import AdditiveNoiseModel, ResidualCheckError
     from kdrc.embedding.base import clone
     from kdrc.embedding.cme import ConditionalMeanEmbedding
     from kdrc.embedding.mmd import mean_embedding, mmd

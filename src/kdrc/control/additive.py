@@ -1,0 +1,208 @@
+"""The nominal DP of an :class:`~kdrc.embedding.additive.AdditiveNoiseModel`, on a grid.
+
+A fitted additive-noise model is a known system ``x⁺ = f̂(x, a) + w`` with ``w`` the
+empirical law of the pooled residuals, so its DP is solved the way the exact ground
+truth of :mod:`kdrc.reference` is: on a tensor grid over the safe box, the noise
+integrated over the cells exactly (:func:`kdrc.grid_dp` in 1-D,
+:func:`kdrc.grid_dp_nd` above, which needs independent noise coordinates: checked
+here on the residuals).  The only approximation beyond the model is the cell-centre
+one, O(h²) where the value is smooth.
+
+This is the nominal value of the learned model (no ambiguity set): use it where the
+declaration ``noise = "additive"`` holds (the model's fit checks the residuals' spread).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kdrc.core.errors import InputError
+from kdrc.core.problems import Box, CostProblem, Problem
+from kdrc.core.provenance import run_metadata
+from kdrc.core.validation import as_matrix, check_is_fitted
+from kdrc.embedding.additive import AdditiveNoiseModel, ResidualCheckError
+from kdrc.reference.grid import GridDPResult, grid_dp
+from kdrc.reference.grid_nd import GridDPNDResult, grid_dp_nd
+
+__all__ = ["DEFAULT_CELLS", "MAX_CORRELATION", "AdditiveResult", "solve_additive"]
+
+#: Default cells per axis of the grid, by state dimension (d >= 4: give ``cells``).
+DEFAULT_CELLS = {1: 3000, 2: 150, 3: 40}
+
+#: The largest rank correlation between residual coordinates that the product-law grid
+#: DP (d >= 2) accepts.
+MAX_CORRELATION = 0.2
+
+
+@dataclass(frozen=True, eq=False)
+class AdditiveResult:
+    """Values and policy of the additive-noise model's DP (on a grid over a box).
+
+    Attributes
+    ----------
+    problem : SafetyProblem, ReachAvoidProblem or CostProblem
+    model : AdditiveNoiseModel
+        The fitted model that was solved.
+    grid : GridDPResult or GridDPNDResult
+        The grid DP (values, policy and continuation values at the cell centres).
+    points : (G, d) array
+        Output points; ``values`` (1, N + 1, G) and ``policy_index`` (1, N, G) there
+        (the layout of :class:`~kdrc.control.result.DPResult`, one "radius").
+    metadata : dict
+        The model's selection and residual checks, the grid, the package versions.
+    """
+
+    problem: Problem
+    model: AdditiveNoiseModel
+    grid: GridDPResult | GridDPNDResult
+    points: np.ndarray
+    values: np.ndarray
+    policy_index: np.ndarray
+    metadata: dict = field(default_factory=dict)
+
+    radii: tuple[float, ...] = (0.0,)
+
+    @property
+    def horizon(self) -> int:
+        return self.problem.horizon
+
+    def value(self, states, stage: int = 0) -> np.ndarray:
+        """Value at ``states`` and ``stage`` (linear interpolation of the grid's
+        continuation values, the problem's indicators applied exactly): (n,)."""
+        X = as_matrix(states, "states", self.model.state_dim)
+        return np.asarray(self.grid.value(X, stage))
+
+    def policy(self, stage: int, states) -> np.ndarray:
+        """Actions at ``stage`` (0..N-1): the policy of each state's nearest cell: (n, p)."""
+        X = as_matrix(states, "states", self.model.state_dim)
+        return self.grid.policy(stage, X)
+
+    def policy_fn(self, radius: float | None = None) -> Callable[[int, np.ndarray], np.ndarray]:
+        """The policy as a callable ``(stage, states) -> actions`` (for rollouts)."""
+        return lambda stage, states: self.policy(stage, states)
+
+    def __repr__(self) -> str:
+        shape = getattr(self.grid, "shape", None) or (self.grid.cells,)
+        return (
+            f"AdditiveResult({type(self.problem).__name__}, horizon {self.horizon}, grid "
+            f"{'×'.join(map(str, shape))}, {self.points.shape[0]} output points)"
+        )
+
+
+def _grid_box(problem: Problem, d: int, lower, upper) -> tuple[np.ndarray, np.ndarray]:
+    if lower is not None or upper is not None:
+        if lower is None or upper is None:
+            raise InputError("give both lower and upper of the grid box, or neither")
+        lo = np.asarray(lower, dtype=float).reshape(-1)
+        hi = np.asarray(upper, dtype=float).reshape(-1)
+    elif isinstance(problem, CostProblem) or not isinstance(problem.safe_set, Box):
+        raise InputError(
+            "solve_additive puts its grid on the safe box; this problem has none "
+            f"({type(problem).__name__}): give lower= and upper= of the grid"
+        )
+    else:
+        lo = np.asarray(problem.safe_set.lower, dtype=float)
+        hi = np.asarray(problem.safe_set.upper, dtype=float)
+    if lo.size != d or hi.size != d:
+        raise InputError(f"the grid box has {lo.size} and {hi.size} coordinates, the state {d}")
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        raise InputError(f"the grid box must be finite with upper > lower: {lo} .. {hi}")
+    return lo, hi
+
+
+def _check_independence(model: AdditiveNoiseModel) -> None:
+    corr = np.asarray(model.residual_checks_["rank_correlation"])
+    off = np.abs(corr - np.eye(corr.shape[0]))
+    i, j = np.unravel_index(int(np.argmax(off)), off.shape)
+    if off[i, j] > MAX_CORRELATION:
+        raise ResidualCheckError(
+            "independence",
+            f"the residual check 'independence' failed: residual coordinates {i} and {j} "
+            f"have rank correlation {corr[i, j]:+.2f} (|ρ| > {MAX_CORRELATION}); the grid DP "
+            "in d >= 2 integrates the noise as a product of its coordinates' laws, which "
+            "would misstate this noise: use the conditional mean embedding",
+        )
+
+
+def solve_additive(
+    problem: Problem,
+    model: AdditiveNoiseModel,
+    *,
+    points=None,
+    cells=None,
+    lower=None,
+    upper=None,
+) -> AdditiveResult:
+    """Solve ``problem`` for the fitted additive-noise model by DP on a grid.
+
+    Parameters
+    ----------
+    problem : SafetyProblem, ReachAvoidProblem or CostProblem
+        Its actions must be among the model's ``actions_``.
+    model : AdditiveNoiseModel
+        Fitted.
+    points : (G, d) array, optional
+        Output points at which ``values`` and ``policy_index`` are tabulated.
+    cells : int or sequence of int, optional
+        Cells per axis (default :data:`DEFAULT_CELLS` by dimension; required for
+        d >= 4).
+    lower, upper : (d,) arrays, optional
+        The grid box; default the safe set (a :class:`~kdrc.core.problems.Box`), which
+        the grid should equal so that the set is a union of cells.  A cost problem
+        needs them (mass that leaves the box is clamped to its boundary cells).
+
+    Returns
+    -------
+    AdditiveResult
+
+    Raises
+    ------
+    InputError
+        An unfitted model, a problem whose dimension or actions do not match it, no
+        grid box, a grid too large for memory.
+    ResidualCheckError
+        d >= 2 and residual coordinates correlated beyond :data:`MAX_CORRELATION`.
+    """
+    if not isinstance(model, AdditiveNoiseModel):
+        raise InputError(f"solve_additive needs an AdditiveNoiseModel, got {type(model).__name__}")
+    check_is_fitted(model, "fits_")
+    d = model.state_dim
+    actions = problem.action_array
+    if actions.shape[1] != model.action_dim:
+        raise InputError(
+            f"the problem's actions have {actions.shape[1]} coordinates, the model's "
+            f"{model.action_dim}"
+        )
+    model.action_index(actions)  # every problem action must have a fitted mean
+    lo, hi = _grid_box(problem, d, lower, upper)
+    if cells is None:
+        if d not in DEFAULT_CELLS:
+            raise InputError(f"give cells= (per axis) for a {d}-D grid; the defaults cover d <= 3")
+        cells = DEFAULT_CELLS[d]
+    if d == 1:
+        n_cells = int(np.asarray(cells).reshape(-1)[0])
+        grid = grid_dp(model, problem, float(lo[0]), float(hi[0]), cells=n_cells)
+        shape: tuple[int, ...] = (n_cells,)
+    else:
+        _check_independence(model)
+        grid = grid_dp_nd(model, problem, lo, hi, cells)
+        shape = tuple(int(c) for c in grid.shape)
+    P = np.zeros((0, d)) if points is None else as_matrix(points, "points", d)
+    N = problem.horizon
+    values = np.zeros((1, N + 1, P.shape[0]))
+    policy_index = np.zeros((1, N, P.shape[0]), dtype=np.int64)
+    if P.shape[0]:
+        for k in range(N + 1):
+            values[0, k] = grid.value(P, k)
+        idx = grid.cell_index(P)
+        policy_index[0] = grid.policy_index.reshape(N, -1)[:, idx]
+    metadata = {
+        **run_metadata(),
+        "solver": "additive-grid",
+        "grid": {"lower": lo.tolist(), "upper": hi.tolist(), "cells": list(shape)},
+        "model": model.summary(),
+    }
+    return AdditiveResult(problem, model, grid, P, values, policy_index, metadata)
