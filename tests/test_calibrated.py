@@ -543,10 +543,41 @@ def test_the_resource_estimate_counts_the_kept_weights(small_cme):
     bound = kdrc.Calibrated().bind(small_cme, A)
     v = np.linspace(0.0, 1.0, small_cme.m)[:, None]
     bound.worst_case(v, gram, A, "inf")
-    kept = per_gram(bound, gram)[("weights", A.tobytes())]
+    kept = per_gram(bound, gram)[("weights", A.tobytes(), None)]  # every row needed
     held = sum(B.nbytes for _, part in kept for _, B in part)  # per block of queries
     m, n = small_cme.m, gram.shape[0]
     assert held == stage_bytes(kdrc.Calibrated(), m=m, queries=n, actions=2, blocked=True)
     assert stage_bytes(kdrc.Nominal(), m=m, queries=n, actions=2, blocked=True) == 0
     base = resources.dp_need(m, 5, 18, 2, 1)
     assert resources.dp_need(m, 5, 18, 2, 1, worst_case_bytes=held).bytes == base.bytes + held
+
+
+def test_rows_outside_the_safe_set_are_skipped_without_changing_the_kept_values(
+    small_cme, monkeypatch
+):
+    # The set answers only the queries whose values the DP keeps (inside S): the values
+    # there are the same as when every row is solved (they never read the skipped rows'
+    # worst cases), and the weights built are those rows' only.
+    from kdrc.ambiguity.base import per_gram
+    from kdrc.ambiguity.calibrated import _BoundCalibrated
+
+    problem = _tcl_problem(5)
+    xs = np.linspace(18.8, 22.2, 9)[:, None]
+    skipped = kdrc.solve(problem, small_cme, kdrc.Calibrated(), points=xs)
+    monkeypatch.setattr(_BoundCalibrated, "skips_rows", False)
+    full = kdrc.solve(problem, small_cme, kdrc.Calibrated(), points=xs)
+    np.testing.assert_array_equal(skipped.sample_values, full.sample_values)
+    np.testing.assert_array_equal(skipped.values, full.values)
+    inside = problem.safe_set.contains(xs)
+    np.testing.assert_array_equal(skipped.policy_index[..., inside], full.policy_index[..., inside])
+    # the bound keeps weights for the needed rows only
+    A = problem.action_array
+    nxt = small_cme.transitions_.next_states
+    gram = small_cme.query_gram(nxt)
+    bound = kdrc.Calibrated().bind(small_cme, A)
+    need = problem.safe_set.contains(nxt)
+    assert 0 < need.sum() < need.size
+    bound.worst_case(np.ones((nxt.shape[0], 1)) * 0.5, gram, A, "inf", needed=need)
+    store = per_gram(bound, gram)
+    kept = store[("weights", A.tobytes(), np.flatnonzero(need).tobytes())]
+    assert sum(B.shape[1] for _, part in kept for _, B in part[:1]) == need.sum()

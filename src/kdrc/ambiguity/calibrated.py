@@ -303,6 +303,11 @@ def _thresholds(u: np.ndarray, levels: int) -> np.ndarray:
     return np.unique(q)
 
 
+def _rows(sl: slice | np.ndarray) -> int:
+    """Queries in a block of :meth:`_BoundCalibrated._weights`: a slice or an index array."""
+    return sl.stop - sl.start if isinstance(sl, slice) else int(sl.size)
+
+
 @dataclass(eq=False)
 class _BoundCalibrated(Bound):
     cme: ConditionalMeanEmbedding
@@ -320,8 +325,12 @@ class _BoundCalibrated(Bound):
     max_weight_bytes: ClassVar[int] = WEIGHT_BYTES
     #: dtype they are kept in (:data:`WEIGHT_DTYPE`).
     weight_dtype: ClassVar[type] = WEIGHT_DTYPE
+    #: ``worst_case`` takes ``needed``: the queries whose values the DP keeps (inside S,
+    #: outside the target).  The others get the anchor for every action (a tie, which
+    #: the nominal Q-value breaks); their explicit weights are never built.
+    skips_rows: ClassVar[bool] = True
 
-    def _weights(self, gram, actions: np.ndarray):
+    def _weights(self, gram, actions: np.ndarray, needed: np.ndarray | None = None):
         """The explicit weights at ``gram`` (kept with it), or None: the per-stage solve.
 
         Kept when they fit :attr:`max_weight_bytes` (for a delta action kernel they are
@@ -329,21 +338,28 @@ class _BoundCalibrated(Bound):
         ``[(rows, [(idx, B) per action]) per block]``, so that each stage's pass over
         them works on one block (its bins, CDF, lookups and worst case) while it is in
         cache.  They cost one solve per action block, the one the effective sizes need
-        anyway, and they give those sizes too.
+        anyway, and they give those sizes too.  With ``needed`` (n,) bool only those
+        queries' weights are built (a block is then an index array, not a slice); the
+        others' effective sizes are set to 1 (their rows are never looked up).
         """
         store = per_gram(self, gram)
-        key = ("weights", actions.tobytes())
+        rows_kept = None if needed is None else np.flatnonzero(needed)
+        key = ("weights", actions.tobytes(), None if rows_kept is None else rows_kept.tobytes())
         if key not in store:
             blocks = None
             dt = np.dtype(self.weight_dtype)
             n, M = gram.shape[0], actions.shape[0]
-            size = self.cme.weight_bytes(n, M) // 8 * dt.itemsize
+            kept = n if rows_kept is None else rows_kept.size
+            size = self.cme.weight_bytes(kept, M) // 8 * dt.itemsize
             if size <= self.max_weight_bytes:
                 blocks = []
-                ne = np.zeros((n, M))
-                slack = np.zeros_like(ne)
-                for lo in range(0, n, ROWS):
-                    sl = slice(lo, min(n, lo + ROWS))
+                ne = np.zeros((n, M)) if rows_kept is None else np.ones((n, M))
+                slack = np.zeros((n, M))
+                for lo in range(0, kept, ROWS):
+                    if rows_kept is None:
+                        sl: slice | np.ndarray = slice(lo, min(n, lo + ROWS))
+                    else:
+                        sl = rows_kept[lo : lo + ROWS]
                     part = self.cme.weight_blocks(
                         actions, gram=row_block(gram, sl), block=ROWS, dtype=dt
                     )
@@ -359,28 +375,32 @@ class _BoundCalibrated(Bound):
                 eps = 0.0 if dt == np.float64 else 2.5 * (CHUNK + 2) * u32
                 store[("n_eff", actions.tobytes())] = ne
                 store[("slack", actions.tobytes())] = eps * slack
-                self._neff_stats.append(ne.ravel())
+                self._neff_stats.append(ne.ravel() if rows_kept is None else ne[rows_kept].ravel())
             store[key] = blocks
         return store[key]
 
-    def n_eff(self, gram, actions: np.ndarray) -> np.ndarray:
-        """Kish effective sample size (n, M) of the signed, normalised weights at ``gram``."""
+    def n_eff(self, gram, actions: np.ndarray, needed: np.ndarray | None = None) -> np.ndarray:
+        """Kish effective sample size (n, M) of the signed, normalised weights at ``gram``
+        (the diagnostics' statistics count the ``needed`` rows only, as with the explicit
+        weights)."""
         store = per_gram(self, gram)
         key = ("n_eff", np.asarray(actions).tobytes())
         if key not in store:
             out = self.cme.effective_sizes(actions, gram=gram)
             store[key] = out
-            self._neff_stats.append(out.ravel())
+            self._neff_stats.append((out if needed is None else out[needed]).ravel())
         return store[key]
 
-    def _table(self, gram, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _table(
+        self, gram, actions: np.ndarray, needed: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The Clopper–Pearson table's rows for the effective sizes at ``gram`` and the
         offset of each query's row (:meth:`CPTable.prepare`): n_eff does not change from
         stage to stage, so neither do they."""
         store = per_gram(self, gram)
         key = ("cp", self.alpha, actions.tobytes())
         if key not in store:
-            store[key] = cp_table(self.alpha).prepare(self.n_eff(gram, actions))
+            store[key] = cp_table(self.alpha).prepare(self.n_eff(gram, actions, needed))
         return store[key]
 
     def worst_case(
@@ -400,10 +420,16 @@ class _BoundCalibrated(Bound):
         if t.size == 0:  # every value at the anchor
             return WorstCase(np.full((n, M, 1), anchor))
         L = t.size
-        blocks = self._weights(gram, actions)
-        table, offsets = self._table(gram, actions)
+        if needed is not None:
+            needed = np.asarray(needed, dtype=bool).reshape(-1)
+            if needed.shape != (n,):
+                raise InputError(f"needed has {needed.size} entries for {n} queries")
+            if needed.all():
+                needed = None
+        blocks = self._weights(gram, actions, needed)
+        table, offsets = self._table(gram, actions, needed)
         gaps = np.diff(t, prepend=0.0)
-        lower = np.empty((n, M))
+        lower = np.empty((n, M)) if blocks is None or needed is None else np.zeros((n, M))
         if blocks is None:  # one embedding solve of the L + 1 indicator columns
             cols = np.empty((u.shape[0], L + 1))
             cols[:, :-1] = u[:, None] < t[None, :]
@@ -429,7 +455,7 @@ class _BoundCalibrated(Bound):
                 bins.append(_bin_matrix(k, L, B.dtype, CHUNK if single else None))
             lookup = cp_table(self.alpha).lookup_prepared
             for sl, part in blocks:
-                E = np.zeros((sl.stop - sl.start, M, L + 1))
+                E = np.zeros((_rows(sl), M, L + 1))
                 for j, (_, B) in enumerate(part):
                     if bins[j] is not None:
                         E[:, j, :] = _bin_sums(*bins[j], B).T
