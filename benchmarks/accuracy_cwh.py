@@ -19,7 +19,7 @@ estimate lies above the MC interval (significantly optimistic) and below it, the
 half-width, and the fit and solve seconds (one BLAS thread).
 
 Run:  python benchmarks/accuracy_cwh.py [--samples 20000] [--datasets 3] [--horizon 10]
-      [--json out.json]
+      [--seed0 1] [--cache-gib 4] [--json out.json]
 """
 
 from __future__ import annotations
@@ -48,7 +48,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--seed0", type=int, default=1)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument(
+        "--cache-gib",
+        type=float,
+        default=None,
+        help="the DP's query-Gram cache in GiB (solve's max_cache_bytes; default the "
+        "library's 1.5 GiB, which a 2·10⁴ × 2·10⁴ Gram exceeds: it is then rebuilt at "
+        "every stage)",
+    )
     args = p.parse_args(argv)
+    cache = {} if args.cache_gib is None else {"max_cache_bytes": int(args.cache_gib * 2**30)}
 
     spec = SYSTEMS["cwh"]
     system = spec()
@@ -75,7 +84,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             t0 = time.perf_counter()
             cme = kdrc.ConditionalMeanEmbedding().fit(data, actions=problem.action_array)
             t1 = time.perf_counter()
-            res = kdrc.solve(problem, cme, kdrc.Nominal(), points=points)
+            res = kdrc.solve(problem, cme, kdrc.Nominal(), points=points, **cache)
             t2 = time.perf_counter()
             mc = monte_carlo(
                 system, problem, res.policy_fn(), points, rollouts=args.rollouts, seed=seed
