@@ -37,6 +37,12 @@ confidence) on the other (:func:`kdrc.control.crossfit.evaluate_policy`, the pol
 robust value); ``crossfit-cal`` chooses it with ``calibrated`` on the first half.  The
 truth is the exact value of that policy, as for the other methods.
 
+Construction (c), the declared additive-noise model: ``additive`` fits
+:class:`kdrc.AdditiveNoiseModel` to each data set and solves it nominally
+(:func:`kdrc.solve_additive`); ``additive-cal`` certifies with ``Calibrated`` (each
+confidence) on it: the mean's band by erosion, the Clopper–Pearson band on the pooled
+residuals (1-D).  Both are fitted inside the timed solve.
+
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
       .venv/bin/python benchmarks/coverage.py --frontier out.png rows1.json rows2.json
       .venv/bin/python benchmarks/coverage.py --merge all.json part1.json part2.json
@@ -68,6 +74,15 @@ class CrossFit:
 
     choose: object
     certify: object
+
+
+@dataclass(frozen=True)
+class Additive:
+    """The declared additive-noise model (:class:`kdrc.AdditiveNoiseModel`, fitted with the
+    problem's actions) solved by :func:`kdrc.solve_additive`: nominal (``spec`` None) or
+    construction (c) (``spec`` a ``Calibrated``)."""
+
+    spec: object = None
 
 
 def noise_law(kind: str, sd: float):
@@ -200,6 +215,9 @@ def methods(
         out[f"crossfit-cal@{c}"] = CrossFit(
             kdrc.Calibrated(confidence=c), kdrc.Calibrated(confidence=c)
         )
+    out["additive"] = Additive()
+    for c in confidences or (confidence,):
+        out[f"additive-cal@{c}"] = Additive(kdrc.Calibrated(confidence=c))
     for c in confidences or (confidence,):
         for cells in imdp_cells:
             out[f"imdp@{c} ({cells} cells)"] = kdrc.IntervalMDP(confidence=c, cells=cells)
@@ -269,7 +287,8 @@ def main() -> None:
         default="nominal,mmd-ball,mmd-support,moment",
         help="comma list of: nominal, calibrated, imdp, mmd-ball, mmd-support, moment, "
         "moment-system, crossfit (policy by nominal on one half, certified by calibrated on "
-        "the other), crossfit-cal (policy by calibrated on one half)",
+        "the other), crossfit-cal (policy by calibrated on one half), additive (the "
+        "additive-noise model, nominal), additive-cal (its construction (c))",
     )
     p.add_argument(
         "--imdp-cells",
@@ -362,6 +381,10 @@ def main() -> None:
                 elif isinstance(amb, kdrc.IntervalMDP):
                     res = kdrc.solve_imdp(problem, cme, amb, points=grid)
                     robust = res.values[0, 0][inside]
+                elif isinstance(amb, Additive):
+                    model = kdrc.AdditiveNoiseModel().fit(data, actions=problem.action_array)
+                    res = kdrc.solve_additive(problem, model, amb.spec, points=grid)
+                    robust = res.values[0, 0][inside]
                 else:
                     res = kdrc.solve(problem, cme, amb, points=grid)
                     robust = res.values[0, 0][inside]
@@ -369,8 +392,9 @@ def main() -> None:
                 # the returned policy at the cell centres for every stage in one pass (one
                 # query Gram and one set of weights, not one per stage): the same actions
                 te = time.perf_counter()
-                # (an interval MDP's policy is a lookup on its cells already)
-                fn = res.policy_fn() if isinstance(amb, kdrc.IntervalMDP) else None
+                # (an interval MDP's or a grid's policy is a lookup on its cells already)
+                lookup = isinstance(amb, kdrc.IntervalMDP | Additive)
+                fn = res.policy_fn() if lookup else None
                 truth = exact(fn or res.policy_fn(states=cells_x)).value(xs)
                 truth_s[name] = truth_s.get(name, 0.0) + time.perf_counter() - te
                 rows.setdefault(name, []).append((robust, truth))

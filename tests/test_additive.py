@@ -210,3 +210,97 @@ def test_empirical_law_is_a_cdf(samples, x):
     assert 0.0 <= F[0] <= F[1] <= 1.0
     lo, hi = law.support()
     assert law.cdf(hi) == 1.0 and law.cdf(lo) == 0.0
+
+
+# ------------------------------------------------------------ construction (c)
+def _tcl_case(m, seed, horizon=10):
+    tcl = kdrc.TCL(noise=stats.norm(0, 0.4))
+    problem = kdrc.SafetyProblem(
+        horizon=horizon, actions=[[0.0], [1.0]], safe_set=kdrc.Box([19], [22])
+    )
+    data = kdrc.sample_transitions(tcl, m, lower=[19], upper=[22], seed=seed)
+    return tcl, problem, AdditiveNoiseModel().fit(data, actions=problem.action_array)
+
+
+def test_construction_c_one_backup_equals_the_reference_band():
+    """One backup of (c) against an independent path: each row's eroded next values and
+    masses given to :func:`kdrc.solvers.band.band_worst_case` (the exact worst case at every
+    value, no table, no thresholds).  Thresholds at every distinct value make the two
+    equal up to the table's rounding of F̂ (up to 1/8192) and of n (down, ratio 1.03):
+    both make (c) lower, by at most ≈ 3e-3 here."""
+    from scipy.ndimage import minimum_filter1d
+
+    from kdrc.control.additive import robust_expectation
+    from kdrc.reference.grid import _transition_matrices
+    from kdrc.solvers.band import band_worst_case
+
+    _, _, model = _tcl_case(800, 2)
+    edges = np.linspace(19.0, 22.0, 121)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    means = [model.mean_next(centres[:, None], [[a]])[:, 0] for a in (0.0, 1.0)]
+    P = _transition_matrices(means, edges, model.noise, clamp=False)
+    v = np.clip(1.0 - ((centres - 20.5) / 1.6) ** 2, 0.0, 1.0)
+    n, alpha = model.residuals_.shape[0], 0.2
+    Q = robust_expectation(P, v, [2, 3], n, alpha, levels=10_000)
+    for j, w in enumerate((2, 3)):
+        ve = minimum_filter1d(v, size=2 * w + 1, mode="constant", cval=0.0)
+        dense = P[j].toarray() if hasattr(P[j], "toarray") else P[j]
+        lost = 1.0 - dense.sum(axis=1)
+        W = np.hstack([dense, lost[:, None]])  # the lost mass sits at value 0
+        vals = np.append(ve, 0.0)
+        ref = band_worst_case(W, vals, np.full(W.shape[0], float(n)), alpha)
+        assert np.all(Q[j] <= ref + 1e-12)
+        np.testing.assert_allclose(Q[j], ref, atol=3e-3)
+        assert np.all(Q[j] <= dense @ v + 1e-12)  # never above the nominal backup
+
+
+def test_construction_c_covers_and_orders():
+    """Reduced coverage smoke test (the real figures are benchmarks/coverage.py's): on
+    three data sets at m = 2000 the certified value lies below the exact value of its own
+    policy at every point in S (measured ratio 0.71-0.86 at 10 transitions); it is never
+    above the model's nominal value, and it decreases as the confidence rises."""
+    xs = np.linspace(19.0, 22.0, 25)[:, None]
+    for seed in range(3):
+        tcl, problem, model = _tcl_case(2000, seed)
+        nominal = solve_additive(problem, model, points=xs).values[0, 0]
+        vals = {}
+        for c in (0.8, 0.95, 0.99):
+            res = solve_additive(problem, model, kdrc.Calibrated(confidence=c), points=xs)
+            vals[c] = res.values[0, 0]
+            truth = kdrc.grid_dp(tcl, problem, 19.0, 22.0, cells=2000, policy=res.policy_fn())
+            assert np.all(vals[c] <= truth.value(xs) + 1e-9)
+            assert np.all((vals[c] >= 0) & (vals[c] <= 1))
+        assert np.all(vals[0.99] <= vals[0.95] + 1e-12)
+        assert np.all(vals[0.95] <= vals[0.8] + 1e-12)
+        assert np.all(vals[0.8] <= nominal + 1e-9)
+        assert vals[0.95].mean() > 0.6 * nominal.mean()  # not vacuous
+    cert = res.metadata["certificate"]
+    assert cert["residuals"] == 2000 and cert["confidence"] == 0.99
+    assert len(cert["erosion_cells"]) == 2 and min(cert["erosion_cells"]) >= 1
+
+
+def test_mean_band_covers_a_linear_mean():
+    """The Scheffé band of the mean holds the true linear mean over all of [-1, 1] in most
+    data sets at confidence 0.95 (measured: 18 of 20, seeds 0-19, whose data the test
+    draws; a band that held everywhere by a wide margin would give 20, one that failed
+    often fewer than 15)."""
+    xs = np.linspace(-1, 1, 41)[:, None]
+    held = 0
+    for seed in range(20):
+        model = AdditiveNoiseModel().fit(linear_data(600, lambda X, A: 0.1, seed=seed))
+        err = np.abs(model.mean_next(xs, [[1.0]]) - (0.8 * xs + 0.5))
+        held += bool(np.all(err <= model.mean_halfwidth(xs, [[1.0]], 0.95)))
+    assert held >= 16
+
+
+def test_construction_c_refuses_what_it_does_not_cover():
+    _, problem, model = _tcl_case(500, 0, horizon=3)
+    with pytest.raises(InputError, match="Nominal\\(\\) or Calibrated"):
+        solve_additive(problem, model, kdrc.MMDBall(radii=[0.1]))
+    cost = kdrc.CostProblem(
+        horizon=3,
+        actions=[[0.0], [1.0]],
+        stage_cost=kdrc.QuadraticCost(x_ref=[20.5], Q=[[1.0]], R=[[0.0]]),
+    )
+    with pytest.raises(InputError, match="construction \\(c\\)"):
+        solve_additive(cost, model, kdrc.Calibrated(), lower=[18.0], upper=[23.0])

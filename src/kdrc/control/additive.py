@@ -8,8 +8,26 @@ integrated over the cells exactly (:func:`kdrc.grid_dp` in 1-D,
 here on the residuals).  The only approximation beyond the model is the cell-centre
 one, O(h²) where the value is smooth.
 
-This is the nominal value of the learned model (no ambiguity set): use it where the
+With no ambiguity set it is the nominal value of the learned model: use it where the
 declaration ``noise = "additive"`` holds (the model's fit checks the residuals' spread).
+
+With ``kdrc.Calibrated(confidence)`` it is **construction (c)** of the certificates
+(``docs/certificates.md``), 1-D safety and reach-avoid: each backup replaces the
+expectation of the next values by a worst case over
+
+* the **mean**: every shift ``s`` of the successor within the half-width ``δ_a`` of the
+  mean's simultaneous band (:meth:`AdditiveNoiseModel.mean_halfwidth` at the
+  confidence, its maximum over the grid, plus half a cell for the cell-centre chain),
+  taken by *eroding* the next values, ``v_δ(y) = min_{|s| ≤ δ_a + h/2} v(y + s)``
+  (0 beyond the grid: outside S);
+* the **noise law**: the Clopper–Pearson band of construction (a) on the law of
+  ``v_δ(x⁺)`` (:mod:`kdrc.solvers.band`), at ``Calibrated``'s per-backup level, with
+  ``n = m``: every pooled residual counts for every query, where (a) has the Kish
+  size of the embedding's weights (a few hundred).
+
+Its worst case is closed-form per row, as for (a); the grid recursion is
+:func:`kdrc.grid_dp`'s (its ``expectation`` hook).  The guarantee is measured, as for
+(a), by ``benchmarks/coverage.py`` (``--methods additive-cal``).
 """
 
 from __future__ import annotations
@@ -19,6 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kdrc.ambiguity.calibrated import Calibrated, _thresholds
+from kdrc.ambiguity.nominal import Nominal
 from kdrc.core.errors import InputError
 from kdrc.core.problems import Box, CostProblem, Problem
 from kdrc.core.provenance import run_metadata
@@ -26,8 +46,25 @@ from kdrc.core.validation import as_matrix, check_is_fitted
 from kdrc.embedding.additive import AdditiveNoiseModel, ResidualCheckError
 from kdrc.reference.grid import GridDPResult, grid_dp
 from kdrc.reference.grid_nd import GridDPNDResult, grid_dp_nd
+from kdrc.solvers.band import band_lower, cp_table, monotone_cdf
 
-__all__ = ["DEFAULT_CELLS", "MAX_CORRELATION", "AdditiveResult", "solve_additive"]
+__all__ = [
+    "CONSTRUCTION",
+    "DEFAULT_CELLS",
+    "MAX_CORRELATION",
+    "AdditiveResult",
+    "robust_expectation",
+    "solve_additive",
+]
+
+#: Resolution of the Clopper–Pearson table of construction (c) (F̂ rounded up to 1/CP_CELLS:
+#: finer than (a)'s 1/2048, since with n = m the band itself is only ≈ sqrt(F̂/m) wide).
+CP_CELLS = 8192
+
+CONSTRUCTION = (
+    "(c) additive noise: kernel-ridge mean with a Scheffé band (erosion of the next values) "
+    "and a Clopper-Pearson band on the pooled residuals' law of the eroded value (n = m)"
+)
 
 #: Default cells per axis of the grid, by state dimension (d >= 4: give ``cells``).
 DEFAULT_CELLS = {1: 3000, 2: 150, 3: 40}
@@ -127,9 +164,41 @@ def _check_independence(model: AdditiveNoiseModel) -> None:
         )
 
 
+def robust_expectation(
+    P: list, v: np.ndarray, widths: list[int], n: int, alpha: float, levels: int
+) -> np.ndarray:
+    """Construction (c)'s worst case at every cell and action: (M, cells).
+
+    ``P`` are the cell transition matrices of the fitted model (rows: masses of the
+    pooled residuals' law over the successor cells, exact multiples of 1/n; mass that
+    leaves the grid is missing from a row), ``v`` the next values at the cell centres,
+    ``widths`` the erosion half-width per action in cells, ``n`` the residuals, ``alpha``
+    the per-backup level and ``levels`` the thresholds' count (as ``Calibrated``).
+    """
+    from scipy.ndimage import minimum_filter1d
+
+    out = np.empty((len(P), v.shape[0]))
+    table = cp_table(alpha, cells=CP_CELLS)  # one n: one row of the table
+    ns = np.full(v.shape[0], float(n))
+    for j, (Pa, w) in enumerate(zip(P, widths, strict=True)):
+        ve = minimum_filter1d(v, size=2 * int(w) + 1, mode="constant", cval=0.0)
+        ve = np.maximum(ve, 0.0)
+        t = _thresholds(ve, levels)
+        if t.size == 0:  # every eroded value is 0
+            out[j] = 0.0
+            continue
+        below = (ve[:, None] < t[None, :]).astype(float)
+        kept = np.asarray(Pa @ np.ones(v.shape[0])).reshape(-1)
+        F = np.asarray(Pa @ below) + (1.0 - kept)[:, None]  # lost mass: value 0 < t
+        F = monotone_cdf(np.clip(F, 0.0, 1.0))
+        out[j] = band_lower(t, table.lookup(ns, F))
+    return out
+
+
 def solve_additive(
     problem: Problem,
     model: AdditiveNoiseModel,
+    ambiguity: Nominal | Calibrated | None = None,
     *,
     points=None,
     cells=None,
@@ -144,6 +213,11 @@ def solve_additive(
         Its actions must be among the model's ``actions_``.
     model : AdditiveNoiseModel
         Fitted.
+    ambiguity : Nominal or Calibrated, optional
+        Default nominal (the model's exact DP).  ``Calibrated(confidence)``: the
+        certified value of construction (c) (1-D safety and reach-avoid; see the module
+        docstring), a lower bound on the true value of the returned policy with the
+        measured coverage of ``docs/certificates.md``.
     points : (G, d) array, optional
         Output points at which ``values`` and ``policy_index`` are tabulated.
     cells : int or sequence of int, optional
@@ -162,7 +236,8 @@ def solve_additive(
     ------
     InputError
         An unfitted model, a problem whose dimension or actions do not match it, no
-        grid box, a grid too large for memory.
+        grid box, a grid too large for memory; an ambiguity set other than nominal and
+        calibrated, or calibrated on a cost problem or in d >= 2.
     ResidualCheckError
         d >= 2 and residual coordinates correlated beyond :data:`MAX_CORRELATION`.
     """
@@ -177,14 +252,54 @@ def solve_additive(
             f"{model.action_dim}"
         )
     model.action_index(actions)  # every problem action must have a fitted mean
+    ambiguity = Nominal() if ambiguity is None else ambiguity
+    if not isinstance(ambiguity, Nominal | Calibrated):
+        raise InputError(
+            "solve_additive takes Nominal() or Calibrated(confidence=...), got "
+            f"{type(ambiguity).__name__} (the MMD and moment sets need the embedding)"
+        )
+    robust = isinstance(ambiguity, Calibrated)
+    if robust and (d != 1 or isinstance(problem, CostProblem)):
+        raise InputError(
+            "construction (c) (solve_additive with Calibrated) certifies 1-D safety and "
+            f"reach-avoid problems; this one is {d}-D {type(problem).__name__}: use "
+            "kdrc.solve(problem, cme, kdrc.Calibrated(...)) with the embedding"
+        )
     lo, hi = _grid_box(problem, d, lower, upper)
     if cells is None:
         if d not in DEFAULT_CELLS:
             raise InputError(f"give cells= (per axis) for a {d}-D grid; the defaults cover d <= 3")
         cells = DEFAULT_CELLS[d]
+    extra: dict = {}
     if d == 1:
         n_cells = int(np.asarray(cells).reshape(-1)[0])
-        grid = grid_dp(model, problem, float(lo[0]), float(hi[0]), cells=n_cells)
+        expectation = None
+        if robust:
+            h = float(hi[0] - lo[0]) / n_cells
+            centres = lo[0] + (np.arange(n_cells) + 0.5) * h
+            conf = float(ambiguity.confidence)
+            deltas = [
+                float(model.mean_halfwidth(centres[:, None], a[None, :], conf).max())
+                for a in actions
+            ]
+            widths = [int(np.ceil((dl + 0.5 * h) / h)) for dl in deltas]
+            n_res, alpha, levels = model.residuals_.shape[0], ambiguity.alpha, ambiguity.levels
+
+            def expectation(P, v):
+                return robust_expectation(P, v, widths, n_res, alpha, levels)
+
+            extra = {
+                "construction": CONSTRUCTION,
+                "confidence": conf,
+                "backup_level": alpha,
+                "levels": levels,
+                "residuals": int(n_res),
+                "mean_halfwidth": deltas,
+                "erosion_cells": widths,
+            }
+        grid = grid_dp(
+            model, problem, float(lo[0]), float(hi[0]), cells=n_cells, expectation=expectation
+        )
         shape: tuple[int, ...] = (n_cells,)
     else:
         _check_independence(model)
@@ -202,6 +317,8 @@ def solve_additive(
     metadata = {
         **run_metadata(),
         "solver": "additive-grid",
+        "ambiguity": type(ambiguity).__name__,
+        **({"certificate": extra} if extra else {}),
         "grid": {"lower": lo.tolist(), "upper": hi.tolist(), "cells": list(shape)},
         "model": model.summary(),
     }

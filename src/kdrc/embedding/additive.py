@@ -185,16 +185,24 @@ class _CoordinateFit:
     loo_mse: float
     features: FeatureMap
     coef: np.ndarray  # (1 + d + r,): intercept, slopes, kernel part
+    chol: np.ndarray  # lower Cholesky factor of ΦᵀΦ + diag(penalty)
+    dof: float  # effective degrees of freedom Σ h_ii
+    sigma: float  # residual scale: the RMS of the modified residuals
 
     def predict(self, Z: np.ndarray) -> np.ndarray:
         return _design(Z, self.features) @ self.coef
+
+    def leverage(self, Z: np.ndarray) -> np.ndarray:
+        """``φ(z)ᵀ (ΦᵀΦ + diag(penalty))⁻¹ φ(z)`` at new points (no inverse formed)."""
+        half = linalg.solve_triangular(self.chol, _design(Z, self.features).T, lower=True)
+        return np.einsum("ij,ij->j", half, half)
 
 
 def _design(Z: np.ndarray, features: FeatureMap) -> np.ndarray:
     return np.hstack([np.ones((Z.shape[0], 1)), Z, features.transform(Z)])
 
 
-def loo_ridge(Phi: np.ndarray, Y: np.ndarray, penalty: np.ndarray):
+def loo_ridge(Phi: np.ndarray, Y: np.ndarray, penalty: np.ndarray, *, return_factor=False):
     """Ridge regression of ``Y`` on the design ``Phi`` with its leave-one-out residuals.
 
     Minimises ``‖Y − Φ c‖² + Σ_j penalty_j c_j²`` (one Cholesky factorisation of
@@ -214,6 +222,8 @@ def loo_ridge(Phi: np.ndarray, Y: np.ndarray, penalty: np.ndarray):
     leverage : (n,) array
         The hat matrix's diagonal ``h_ii``; the leave-one-out residuals are
         ``e_i / (1 − h_ii)`` exactly.
+    factor : (q, q) array
+        With ``return_factor``: the lower Cholesky factor of ``ΦᵀΦ + diag(penalty)``.
     """
     A = Phi.T @ Phi
     A[np.diag_indices_from(A)] += penalty
@@ -224,6 +234,8 @@ def loo_ridge(Phi: np.ndarray, Y: np.ndarray, penalty: np.ndarray):
     coef = linalg.cho_solve((c, low), Phi.T @ Y, check_finite=False)
     half = linalg.solve_triangular(c, Phi.T, lower=True, check_finite=False)
     leverage = np.einsum("ij,ij->j", half, half)
+    if return_factor:
+        return coef, Y - Phi @ coef, leverage, np.tril(c)
     return coef, Y - Phi @ coef, leverage
 
 
@@ -359,6 +371,26 @@ class AdditiveNoiseModel(BaseEstimator):
             rows = index == j
             for c, fit in enumerate(self.fits_[j]):
                 out[rows, c] += fit.predict(Z[rows])
+        return out
+
+    def mean_halfwidth(self, states, action, confidence: float) -> np.ndarray:
+        """Half-width of a simultaneous confidence band for ``f(·, action)``: (n, d).
+
+        Per coordinate, Scheffé's band of the linear smoother:
+        ``sqrt(χ²_{dof}(confidence)) · σ̂ · sqrt(φ(x)ᵀ (ΦᵀΦ + Λ)⁻¹ φ(x))`` with ``dof`` its
+        effective degrees of freedom ``Σ h_ii`` and ``σ̂`` the residuals' RMS (variance
+        only: the smoothing bias is not included, which the affine part keeps small).
+        """
+        from scipy import stats
+
+        check_is_fitted(self, "fits_")
+        X = as_matrix(states, "states", self.state_dim)
+        j = int(self.action_index(as_matrix(action, "action", self.action_dim))[0])
+        Z = (X - self.state_mean_) / self.state_scale_
+        out = np.empty_like(X)
+        for c, fit in enumerate(self.fits_[j]):
+            z = np.sqrt(stats.chi2.ppf(confidence, max(fit.dof, 1.0)))
+            out[:, c] = z * fit.sigma * np.sqrt(np.maximum(fit.leverage(Z), 0.0))
         return out
 
     def sample_next(self, states, actions, rng: np.random.Generator) -> np.ndarray:
@@ -513,16 +545,28 @@ class AdditiveNoiseModel(BaseEstimator):
             for lam in lams:
                 penalty = np.full(Phi.shape[1], n * lam)
                 penalty[:q0] = n * 1e-12  # the affine part: unpenalised but for stability
-                coef, e, h = loo_ridge(Phi, target, penalty)
-                cands.append((float(f), float(lam), fmap, coef, e, h))
+                coef, e, h, chol = loo_ridge(Phi, target, penalty, return_factor=True)
+                cands.append((float(f), float(lam), fmap, coef, e, h, chol))
         fits, resid = [], []
         for c in range(t):
-            k = _one_se_choice([(e[:, c], h) for *_, e, h in cands])
-            f, lam, fmap, coef, e, h = cands[k]
+            k = _one_se_choice([(e[:, c], h) for *_, e, h, _ in cands])
+            f, lam, fmap, coef, e, h, chol = cands[k]
             keep = np.clip(1.0 - h, 1e-12, None)
             mse = float(np.mean((e[:, c] / keep) ** 2))
-            fits.append(_CoordinateFit(f, lam, mse, fmap, np.ascontiguousarray(coef[:, c])))
-            resid.append(e[:, c] / np.sqrt(keep))
+            modified = e[:, c] / np.sqrt(keep)
+            fits.append(
+                _CoordinateFit(
+                    f,
+                    lam,
+                    mse,
+                    fmap,
+                    np.ascontiguousarray(coef[:, c]),
+                    chol,
+                    float(h.sum()),
+                    float(np.sqrt(np.mean(modified**2))),
+                )
+            )
+            resid.append(modified)
         return tuple(fits), np.stack(resid, axis=1)
 
     def summary(self) -> dict:

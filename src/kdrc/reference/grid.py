@@ -5,6 +5,7 @@ See :mod:`kdrc.reference.groundtruth` for the recursion and its conventions.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -281,6 +282,8 @@ def grid_dp(
     upper: float,
     cells: int = 4000,
     policy: Policy | None = None,
+    *,
+    expectation: Callable[[list, np.ndarray], np.ndarray] | None = None,
 ) -> GridDPResult:
     """Dynamic programming on a grid with the exact transition of a 1-D system.
 
@@ -323,6 +326,13 @@ def grid_dp(
         given, that policy is evaluated (the same recursion with the policy's
         action at each cell centre instead of the max / min); its actions must
         belong to the problem's action set.
+    expectation : callable, optional
+        ``expectation(P, v) -> (M, cells)``: the continuation values of every action
+        from the transition matrices ``P`` (one per action, dense or CSR, as built
+        above) and the next stage's values ``v`` (cells,).  Default ``P_a @ v``, the
+        exact expectation; a robust backup (a worst case over laws near ``P_a``'s rows,
+        as :func:`kdrc.control.solve_additive` takes) plugs in here without another
+        recursion.
 
     Returns
     -------
@@ -371,7 +381,12 @@ def grid_dp(
     conts = np.empty((N, M, cells))
     values[N] = v
     for k in range(N - 1, -1, -1):
-        Q = np.stack([Pa @ v for Pa in P])  # (M, cells)
+        if expectation is None:
+            Q = np.stack([Pa @ v for Pa in P])  # (M, cells)
+        else:
+            Q = np.asarray(expectation(P, v), dtype=float)
+            if Q.shape != (M, cells):
+                raise ShapeError(f"expectation returned shape {Q.shape}, expected {(M, cells)}")
         conts[k] = Q
         v, j = _backup(problem, Q.T, terms, policy, k, X, acts)
         values[k] = v
