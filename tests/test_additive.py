@@ -276,7 +276,7 @@ def test_construction_c_covers_and_orders():
         assert vals[0.95].mean() > 0.6 * nominal.mean()  # not vacuous
     cert = res.metadata["certificate"]
     assert cert["residuals"] == 2000 and cert["confidence"] == 0.99
-    assert len(cert["erosion_cells"]) == 2 and min(cert["erosion_cells"]) >= 1
+    assert len(cert["erosion_cells"]) == 2 and min(w[0] for w in cert["erosion_cells"]) >= 1
 
 
 def test_mean_band_covers_a_linear_mean():

@@ -324,3 +324,15 @@ def test_cli_small_solve_is_not_warned(data):
     lines = [x for x in res.stderr.splitlines() if "warning" in x]
     assert all("rest on too few data" in x for x in lines), res.stderr
     assert (data / "small" / "result.npz").exists()
+
+
+def test_the_cache_budget_grows_with_the_memory_but_not_below_the_floor(monkeypatch):
+    # 1.5 GiB at least; 40 % of what KDRC_MEMORY (or the machine) allows; 16 GiB at most.
+    monkeypatch.setenv(resources.MEMORY_ENV, "1 GB")
+    assert resources.cache_budget() == resources.CACHE_BYTES
+    monkeypatch.setenv(resources.MEMORY_ENV, "20 GiB")
+    assert resources.cache_budget() == int(0.4 * 20 * 2**30)
+    monkeypatch.setenv(resources.MEMORY_ENV, "1 TiB")
+    assert resources.cache_budget() == resources.MAX_CACHE_BYTES
+    monkeypatch.setenv(resources.MEMORY_ENV, "lots")
+    assert resources.cache_budget() == resources.CACHE_BYTES  # check() reports the bad value

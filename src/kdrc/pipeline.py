@@ -23,7 +23,7 @@ from kdrc.config import (
     load_config,
     resolve_config,
 )
-from kdrc.control.dp import DEFAULT_CACHE_BYTES, solve
+from kdrc.control.dp import solve
 from kdrc.core import resources
 from kdrc.core.errors import (
     ConfigError,
@@ -199,7 +199,7 @@ def _check_resources(
         robust=config.ambiguity.type != "nominal",
         blocked=delta,
         solve_flops=solve_flops,
-        cache_bytes=DEFAULT_CACHE_BYTES,
+        cache_bytes=resources.cache_budget(),
         keys=(
             "output.grid" if config.output.grid is not None else "output.points",
             "problem.horizon",

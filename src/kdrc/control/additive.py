@@ -15,11 +15,11 @@ With ``kdrc.Calibrated(confidence)`` it is **construction (c)** of the certifica
 (``docs/certificates.md``), 1-D safety and reach-avoid: each backup replaces the
 expectation of the next values by a worst case over
 
-* the **mean**: every shift ``s`` of the successor within the half-width ``δ_a`` of the
-  mean's simultaneous band (:meth:`AdditiveNoiseModel.mean_halfwidth` at the
-  confidence, its maximum over the grid, plus half a cell for the cell-centre chain),
-  taken by *eroding* the next values, ``v_δ(y) = min_{|s| ≤ δ_a + h/2} v(y + s)``
-  (0 beyond the grid: outside S);
+* the **mean**: every shift ``s`` of the successor within the half-width ``δ_a(x)`` of
+  the mean's simultaneous band at the source cell (:meth:`AdditiveNoiseModel.mean_halfwidth`
+  at the confidence, plus half a cell for the cell-centre chain), taken by *eroding* the
+  next values, ``v_δ(y) = min_{|s| ≤ δ_a(x) + h/2} v(y + s)`` (0 beyond the grid:
+  outside S);
 * the **noise law**: the Clopper–Pearson band of construction (a) on the law of
   ``v_δ(x⁺)`` (:mod:`kdrc.solvers.band`), at ``Calibrated``'s per-backup level, with
   ``n = m``: every pooled residual counts for every query, where (a) has the Kish
@@ -165,33 +165,38 @@ def _check_independence(model: AdditiveNoiseModel) -> None:
 
 
 def robust_expectation(
-    P: list, v: np.ndarray, widths: list[int], n: int, alpha: float, levels: int
+    P: list, v: np.ndarray, widths: list[np.ndarray], n: int, alpha: float, levels: int
 ) -> np.ndarray:
     """Construction (c)'s worst case at every cell and action: (M, cells).
 
     ``P`` are the cell transition matrices of the fitted model (rows: masses of the
     pooled residuals' law over the successor cells, exact multiples of 1/n; mass that
     leaves the grid is missing from a row), ``v`` the next values at the cell centres,
-    ``widths`` the erosion half-width per action in cells, ``n`` the residuals, ``alpha``
-    the per-backup level and ``levels`` the thresholds' count (as ``Calibrated``).
+    ``widths[j]`` (cells,) the erosion half-width in cells of each source cell under
+    action j (its mean band), ``n`` the residuals, ``alpha`` the per-backup level and
+    ``levels`` the thresholds' count (as ``Calibrated``).  Rows with the same width
+    share one eroded value vector.
     """
     from scipy.ndimage import minimum_filter1d
 
-    out = np.empty((len(P), v.shape[0]))
+    cells = v.shape[0]
+    out = np.empty((len(P), cells))
     table = cp_table(alpha, cells=CP_CELLS)  # one n: one row of the table
-    ns = np.full(v.shape[0], float(n))
+    t = _thresholds(np.maximum(v, 0.0), levels)  # rounding down to any t is conservative
+    if t.size == 0:  # every next value is 0
+        return np.zeros((len(P), cells))
     for j, (Pa, w) in enumerate(zip(P, widths, strict=True)):
-        ve = minimum_filter1d(v, size=2 * int(w) + 1, mode="constant", cval=0.0)
-        ve = np.maximum(ve, 0.0)
-        t = _thresholds(ve, levels)
-        if t.size == 0:  # every eroded value is 0
-            out[j] = 0.0
-            continue
-        below = (ve[:, None] < t[None, :]).astype(float)
-        kept = np.asarray(Pa @ np.ones(v.shape[0])).reshape(-1)
-        F = np.asarray(Pa @ below) + (1.0 - kept)[:, None]  # lost mass: value 0 < t
+        w = np.broadcast_to(np.asarray(w, dtype=np.int64), (cells,))
+        kept = np.asarray(Pa @ np.ones(cells)).reshape(-1)
+        F = np.empty((cells, t.size))
+        for width in np.unique(w):
+            rows = np.flatnonzero(w == width)
+            ve = minimum_filter1d(v, size=2 * int(width) + 1, mode="constant", cval=0.0)
+            below = (ve[:, None] < t[None, :]).astype(float)
+            part = Pa[rows] @ below if len(rows) < cells else Pa @ below
+            F[rows] = np.asarray(part) + (1.0 - kept[rows])[:, None]  # lost mass: value 0
         F = monotone_cdf(np.clip(F, 0.0, 1.0))
-        out[j] = band_lower(t, table.lookup(ns, F))
+        out[j] = band_lower(t, table.lookup(np.full(cells, float(n)), F))
     return out
 
 
@@ -279,10 +284,9 @@ def solve_additive(
             centres = lo[0] + (np.arange(n_cells) + 0.5) * h
             conf = float(ambiguity.confidence)
             deltas = [
-                float(model.mean_halfwidth(centres[:, None], a[None, :], conf).max())
-                for a in actions
+                model.mean_halfwidth(centres[:, None], a[None, :], conf)[:, 0] for a in actions
             ]
-            widths = [int(np.ceil((dl + 0.5 * h) / h)) for dl in deltas]
+            widths = [np.ceil((dl + 0.5 * h) / h - 1e-9).astype(np.int64) for dl in deltas]
             n_res, alpha, levels = model.residuals_.shape[0], ambiguity.alpha, ambiguity.levels
 
             def expectation(P, v):
@@ -294,8 +298,8 @@ def solve_additive(
                 "backup_level": alpha,
                 "levels": levels,
                 "residuals": int(n_res),
-                "mean_halfwidth": deltas,
-                "erosion_cells": widths,
+                "mean_halfwidth": [[float(d.min()), float(d.max())] for d in deltas],
+                "erosion_cells": [[int(w.min()), int(w.max())] for w in widths],
             }
         grid = grid_dp(
             model, problem, float(lo[0]), float(hi[0]), cells=n_cells, expectation=expectation

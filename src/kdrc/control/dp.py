@@ -38,8 +38,10 @@ from kdrc.kernels.base import Delta, row_blocks
 
 __all__ = ["DEFAULT_CACHE_BYTES", "MIN_EFFECTIVE_SAMPLES", "DPResult", "solve"]
 
-#: Largest query Gram matrix kept in memory across stages (bytes); larger
-#: query sets are evaluated block by block at every stage instead.
+#: Smallest query-Gram cache (bytes): a solve keeps its query Gram across the stages
+#: when it fits :func:`kdrc.core.resources.cache_budget` (this, or up to 40 % of the
+#: available memory where there is more); larger query sets are evaluated block by
+#: block at every stage instead.
 DEFAULT_CACHE_BYTES = 1536 * 2**20
 
 #: Output points whose weights' Kish effective sample size (of the action the
@@ -183,7 +185,7 @@ def solve(
     *,
     points=None,
     progress: Callable[[int, int], None] | None = None,
-    max_cache_bytes: int = DEFAULT_CACHE_BYTES,
+    max_cache_bytes: int | None = None,
 ) -> DPResult:
     """Robust value iteration for a safety, reach-avoid or cost problem.
 
@@ -198,9 +200,11 @@ def solve(
         Output points where values and policy are reported (e.g. a grid).
     progress : callable, optional
         Called as ``progress(stages_done, horizon)`` after each stage.
-    max_cache_bytes : int
+    max_cache_bytes : int, optional
         The query Gram matrix (m + G rows, m columns) is kept across stages when
-        it fits; otherwise it is rebuilt block by block at every stage.
+        it fits; otherwise it is rebuilt block by block at every stage.  Default
+        :func:`kdrc.core.resources.cache_budget`: 1.5 GiB, or up to 40 % of the
+        available memory where there is more.
 
     Returns
     -------
@@ -236,6 +240,8 @@ def solve(
     P = np.empty((0, tr.state_dim)) if points is None else as_matrix(points, "points", tr.state_dim)
     extra = bound.support_points
     E = np.empty((0, tr.state_dim)) if extra is None else np.asarray(extra, dtype=float)
+    if max_cache_bytes is None:
+        max_cache_bytes = resources.cache_budget()
     try:
         _check_resources(problem, cme, bound, P.shape[0], E.shape[0], ambiguity, max_cache_bytes)
     except BaseException:

@@ -69,6 +69,10 @@ F8 = 8
 BLOCK_BYTES = 64 * 2**20
 MAX_RANK_FRACTION = 0.25
 CACHE_BYTES = 1536 * 2**20
+#: The query-Gram cache a solve may take beyond :data:`CACHE_BYTES`: this fraction of the
+#: available memory (:func:`cache_budget`), at most :data:`MAX_CACHE_BYTES`.
+CACHE_FRACTION = 0.4
+MAX_CACHE_BYTES = 16 * 2**30
 #: Flops of one kernel evaluation per state dimension, plus the exponential (order of magnitude).
 KERNEL_FLOPS = 20
 
@@ -292,6 +296,25 @@ def factor_flops(
         r = int(rank)
         return select + sum(b * r * r for b in sizes) + KERNEL_FLOPS * dim * m * r
     return select + sum(b**3 / 3.0 + KERNEL_FLOPS * dim * b * b for b in sizes)
+
+
+def cache_budget() -> int:
+    """The largest query Gram the DP keeps across its stages, in bytes.
+
+    ``max(CACHE_BYTES, min(MAX_CACHE_BYTES, CACHE_FRACTION × memory_available()))``:
+    1.5 GiB at least, and up to 40 % of the available memory (16 GiB at most), so that
+    a machine with room keeps the Gram of m = 2·10⁴ transitions (3.2 GB) instead of
+    rebuilding it at every stage (measured on the 4-D CWH, m = 2·10⁴, 10 stages: the
+    solve took 36 s with the Gram kept against about 30 times that rebuilt; see
+    ``docs/accuracy.md``).  :data:`MEMORY_ENV` caps it like every other estimate.
+    """
+    try:
+        available, _ = memory_available()
+    except Exception:  # an unparsable KDRC_MEMORY is reported by check(), not here
+        return CACHE_BYTES
+    if available is None:
+        return CACHE_BYTES
+    return int(max(CACHE_BYTES, min(MAX_CACHE_BYTES, CACHE_FRACTION * available)))
 
 
 def query_gram_bytes(n: int, width: int, cache_bytes: int = CACHE_BYTES) -> int:
