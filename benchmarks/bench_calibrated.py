@@ -13,8 +13,12 @@ fills the process's Clopper–Pearson table (:class:`kdrc.solvers.band.CPTable`)
 time is printed separately ("first") and the ratio is given both with and without it.
 Peak memory of each solve is traced with ``tracemalloc`` (numpy allocations included).
 
+``--additive`` also fits :class:`kdrc.AdditiveNoiseModel` to the same transitions and
+times its nominal DP and construction (c) (``kdrc.solve_additive`` without and with
+``Calibrated``), alternating with the others.
+
 Run:  .venv/bin/python benchmarks/bench_calibrated.py [--samples 7000] [--threads 1]
-      [--repeats 3]
+      [--repeats 3] [--additive]
 """
 
 from __future__ import annotations
@@ -55,6 +59,12 @@ def main() -> None:
     p.add_argument(
         "--levels", default="64", help="comma list of Calibrated.levels, each timed (default 64)"
     )
+    p.add_argument(
+        "--additive",
+        action="store_true",
+        help="also time the additive-noise model on the same transitions: its nominal DP "
+        "and construction (c) (kdrc.solve_additive with Calibrated)",
+    )
     args = p.parse_args()
     with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
         problem, _, points, cme, fit_s = tcl_workload(
@@ -69,11 +79,29 @@ def main() -> None:
         times: dict[str, list[float]] = {name: [] for name in sets}
         cpu: dict[str, list[float]] = {}
         peaks: dict[str, int] = {}
+        model = None
+        if args.additive:
+            t0 = time.perf_counter()
+            model = kdrc.AdditiveNoiseModel().fit(cme.transitions_, actions=problem.action_array)
+            add_fit = time.perf_counter() - t0
+            cal = kdrc.Calibrated(confidence=args.confidence)
+            kdrc.solve_additive(problem, model, cal, points=points)  # fills its CP table
+            for name in ("additive nominal", "additive calibrated (c)"):
+                times[name] = []
         for _ in range(args.repeats):
             for name, amb in sets.items():
                 res, sec, peak = _timed(problem, cme, amb, points, cpu, name)
                 times[name].append(sec)
                 peaks[name] = max(peaks.get(name, 0), peak)
+            if model is not None:
+                for name, spec in (("additive nominal", None), ("additive calibrated (c)", cal)):
+                    tracemalloc.start()
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    kdrc.solve_additive(problem, model, spec, points=points)
+                    times[name].append(time.perf_counter() - t0)
+                    cpu.setdefault(name, []).append(time.process_time() - c0)
+                    peaks[name] = max(peaks.get(name, 0), tracemalloc.get_traced_memory()[1])
+                    tracemalloc.stop()
     med = {k: statistics.median(v) for k, v in times.items()}
     cmed = {k: statistics.median(v) for k, v in cpu.items()}
     print(
@@ -95,6 +123,14 @@ def main() -> None:
             f"memory ratio {peaks[name] / peaks['nominal']:.2f}"
         )
     print(f"first solve / nominal: {first / med['nominal']:.2f}")
+    if args.additive:
+        a, c = "additive nominal", "additive calibrated (c)"
+        print(
+            f"additive model: fit {add_fit:.2f} s; ratio (c) / additive nominal: "
+            f"{med[c] / med[a]:.2f} (wall), {cmed[c] / cmed[a]:.2f} (CPU); (c) / the "
+            f"embedding's nominal DP: {med[c] / med['nominal']:.2f} (wall), "
+            f"{cmed[c] / cmed['nominal']:.2f} (CPU)"
+        )
 
 
 if __name__ == "__main__":

@@ -116,6 +116,8 @@ def frontier(paths: list[str], out: str) -> None:
         "imdp": "P",
         "crossfit": "h",
         "crossfit-cal": "X",
+        "additive": "v",
+        "additive-cal": "p",
     }
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     seen: set[str] = set()
