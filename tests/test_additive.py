@@ -304,3 +304,19 @@ def test_construction_c_refuses_what_it_does_not_cover():
     )
     with pytest.raises(InputError, match="construction \\(c\\)"):
         solve_additive(cost, model, kdrc.Calibrated(), lower=[18.0], upper=[23.0])
+
+
+def test_construction_c_cumulative_path_equals_the_indicator_product(monkeypatch):
+    # Two ways to the CDF of the eroded value at the thresholds: runs of cells from the
+    # rows' cumulative sums (the default up to MAX_CUMSUM_CELLS), and the transition
+    # matrices times the indicators. The same up to rounding of the cumulative sums.
+    import kdrc.control.additive as add
+
+    _, problem, model = _tcl_case(1500, 4, horizon=6)
+    xs = np.linspace(19.0, 22.0, 13)[:, None]
+    spec = kdrc.Calibrated(confidence=0.9)
+    fast = solve_additive(problem, model, spec, points=xs, cells=600)
+    monkeypatch.setattr(add, "MAX_CUMSUM_CELLS", 0)
+    slow = solve_additive(problem, model, spec, points=xs, cells=600)
+    np.testing.assert_allclose(fast.grid.continuation, slow.grid.continuation, atol=1e-9)
+    np.testing.assert_array_equal(fast.policy_index, slow.policy_index)

@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_CELLS",
     "MAX_CORRELATION",
     "AdditiveResult",
+    "cumulative_rows",
     "robust_expectation",
     "solve_additive",
 ]
@@ -164,8 +165,29 @@ def _check_independence(model: AdditiveNoiseModel) -> None:
         )
 
 
+#: Cells up to which (c) keeps the row-wise cumulative sums of each transition matrix
+#: (dense, 8 cells² bytes per action: 72 MB at 3000 cells); above, it multiplies the
+#: matrices by the threshold indicators instead (64 × a nominal backup's work).
+MAX_CUMSUM_CELLS = 6000
+
+
+def _above_intervals(ve: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The runs of cells with ``ve >= t_l`` for every threshold: their threshold index,
+    first cell and end (one past the last), each (n_runs,), sorted by threshold."""
+    above = np.zeros((t.size, ve.size + 2), dtype=np.int8)
+    above[:, 1:-1] = ve[None, :] >= t[:, None]
+    lev, pos = np.nonzero(np.diff(above, axis=1))  # a run's start, then its end, per level
+    return lev[0::2], pos[0::2], pos[1::2]
+
+
 def robust_expectation(
-    P: list, v: np.ndarray, widths: list[np.ndarray], n: int, alpha: float, levels: int
+    P: list,
+    v: np.ndarray,
+    widths: list[np.ndarray],
+    n: int,
+    alpha: float,
+    levels: int,
+    cumulative: list | None = None,
 ) -> np.ndarray:
     """Construction (c)'s worst case at every cell and action: (M, cells).
 
@@ -175,7 +197,11 @@ def robust_expectation(
     ``widths[j]`` (cells,) the erosion half-width in cells of each source cell under
     action j (its mean band), ``n`` the residuals, ``alpha`` the per-backup level and
     ``levels`` the thresholds' count (as ``Calibrated``).  Rows with the same width
-    share one eroded value vector.
+    share one eroded value vector.  The estimated CDF of the eroded value at threshold
+    ``t`` is 1 − the row's mass on the cells where it is ``>= t`` (lost mass counts as
+    value 0): from the rows' cumulative sums, a difference per run of such cells
+    (``cumulative``: those of :func:`cumulative_rows`, computed once per solve; built
+    here when not given), or above :data:`MAX_CUMSUM_CELLS` by the indicator product.
     """
     from scipy.ndimage import minimum_filter1d
 
@@ -185,19 +211,41 @@ def robust_expectation(
     t = _thresholds(np.maximum(v, 0.0), levels)  # rounding down to any t is conservative
     if t.size == 0:  # every next value is 0
         return np.zeros((len(P), cells))
+    ns = np.full(cells, float(n))
     for j, (Pa, w) in enumerate(zip(P, widths, strict=True)):
         w = np.broadcast_to(np.asarray(w, dtype=np.int64), (cells,))
-        kept = np.asarray(Pa @ np.ones(cells)).reshape(-1)
+        cum = None
+        if cells <= MAX_CUMSUM_CELLS:
+            cum = cumulative[j] if cumulative is not None else cumulative_rows(Pa)
+        kept = None if cum is not None else np.asarray(Pa @ np.ones(cells)).reshape(-1)
         F = np.empty((cells, t.size))
         for width in np.unique(w):
             rows = np.flatnonzero(w == width)
             ve = minimum_filter1d(v, size=2 * int(width) + 1, mode="constant", cval=0.0)
-            below = (ve[:, None] < t[None, :]).astype(float)
-            part = Pa[rows] @ below if len(rows) < cells else Pa @ below
-            F[rows] = np.asarray(part) + (1.0 - kept[rows])[:, None]  # lost mass: value 0
+            if cum is None:
+                below = (ve[:, None] < t[None, :]).astype(float)
+                part = np.asarray(Pa[rows] @ below)
+                F[rows] = part + (1.0 - kept[rows])[:, None]
+                continue
+            lev, start, end = _above_intervals(ve, t)
+            mass = cum[np.ix_(rows, end)] - cum[np.ix_(rows, start)]  # (rows, runs)
+            per = np.zeros((rows.size, t.size))
+            if lev.size:  # Σ over each threshold's runs (sorted by threshold)
+                first = np.flatnonzero(np.diff(lev, prepend=-1))
+                per[:, lev[first]] = np.add.reduceat(mass, first, axis=1)
+            F[rows] = 1.0 - per
         F = monotone_cdf(np.clip(F, 0.0, 1.0))
-        out[j] = band_lower(t, table.lookup(np.full(cells, float(n)), F))
+        out[j] = band_lower(t, table.lookup(ns, F))
     return out
+
+
+def cumulative_rows(Pa) -> np.ndarray:
+    """``[0, cumsum(row)]`` of every row of a (dense or sparse) transition matrix:
+    (cells, cells + 1), so that the mass on cells ``[a, b)`` is ``C[:, b] − C[:, a]``."""
+    dense = Pa.toarray() if hasattr(Pa, "toarray") else np.asarray(Pa)
+    C = np.zeros((dense.shape[0], dense.shape[1] + 1))
+    np.cumsum(dense, axis=1, out=C[:, 1:])
+    return C
 
 
 def solve_additive(
@@ -289,8 +337,14 @@ def solve_additive(
             widths = [np.ceil((dl + 0.5 * h) / h - 1e-9).astype(np.int64) for dl in deltas]
             n_res, alpha, levels = model.residuals_.shape[0], ambiguity.alpha, ambiguity.levels
 
+            cums: list = []  # the transition matrices' row sums, once per solve
+
             def expectation(P, v):
-                return robust_expectation(P, v, widths, n_res, alpha, levels)
+                if not cums and n_cells <= MAX_CUMSUM_CELLS:
+                    cums.extend(cumulative_rows(Pa) for Pa in P)
+                return robust_expectation(
+                    P, v, widths, n_res, alpha, levels, cums if cums else None
+                )
 
             extra = {
                 "construction": CONSTRUCTION,
