@@ -46,6 +46,7 @@ residuals (1-D).  Both are fitted inside the timed solve.
 Run:  .venv/bin/python benchmarks/coverage.py [--datasets 20] [--samples 1000]
       .venv/bin/python benchmarks/coverage.py --frontier out.png rows1.json rows2.json
       .venv/bin/python benchmarks/coverage.py --merge all.json part1.json part2.json
+      .venv/bin/python benchmarks/coverage.py --combine one.json methods1.json methods2.json
 """
 
 from __future__ import annotations
@@ -192,6 +193,22 @@ def merge(paths: list[str], out: str, label: str) -> None:
         )
 
 
+def combine(paths: list[str], out: str, label: str) -> None:
+    """One JSON from runs of the same setting with *different* methods (on the same data
+    sets): the rows of all of them, a method's first occurrence kept (the frontier then
+    draws them in one colour)."""
+    docs = [json.loads(Path(p).read_text()) for p in paths]
+    rows, seen = [], set()
+    for d in docs:
+        for r in d["rows"]:
+            if r["method"] not in seen:
+                seen.add(r["method"])
+                rows.append(r)
+    doc = dict(label=label or docs[0]["label"], combined=paths, rows=rows)
+    Path(out).write_text(json.dumps(doc, indent=1))
+    print(f"wrote {out}: {len(rows)} rows ({', '.join(r['method'] for r in rows)})")
+
+
 def methods(
     confidence: float,
     replicates: int,
@@ -264,7 +281,14 @@ def main() -> None:
     p.add_argument("--frontier", default="", help="PNG: draw the frontier from JSON files")
     p.add_argument("--merge", default="", help="JSON: merge the input runs (disjoint seeds)")
     p.add_argument(
-        "inputs", nargs="*", help="JSON files of earlier runs (with --frontier or --merge)"
+        "--combine",
+        default="",
+        help="JSON: the rows of input runs of one setting with different methods",
+    )
+    p.add_argument(
+        "inputs",
+        nargs="*",
+        help="JSON files of earlier runs (with --frontier, --merge or --combine)",
     )
     p.add_argument("--horizon", type=int, default=18)
     p.add_argument("--confidence", type=float, default=0.95)
@@ -303,6 +327,9 @@ def main() -> None:
         return
     if args.merge:
         merge(args.inputs, args.merge, args.label)
+        return
+    if args.combine:
+        combine(args.inputs, args.combine, args.label)
         return
     confidences = tuple(float(c) for c in args.confidences.split(",") if c)
 
