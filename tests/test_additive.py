@@ -185,7 +185,8 @@ def test_bad_input():
     )
     with pytest.raises(InputError, match="give lower= and upper="):
         solve_additive(cost, model)
-    res = solve_additive(cost, model, lower=[-2.0], upper=[2.0], cells=400, points=[[0.0]])
+    with pytest.warns(kdrc.KdrcSupportWarning, match="extrapolated"):  # data on [-1, 1]
+        res = solve_additive(cost, model, lower=[-2.0], upper=[2.0], cells=400, points=[[0.0]])
     assert res.values[0, 0, 0] > 0
     other = kdrc.SafetyProblem(horizon=3, actions=[[0.0], [3.0]], safe_set=kdrc.Box([-1], [1]))
     with pytest.raises(InputError, match=r"action \[3.0\]"):
@@ -320,3 +321,23 @@ def test_construction_c_cumulative_path_equals_the_indicator_product(monkeypatch
     slow = solve_additive(problem, model, spec, points=xs, cells=600)
     np.testing.assert_allclose(fast.grid.continuation, slow.grid.continuation, atol=1e-9)
     np.testing.assert_array_equal(fast.policy_index, slow.policy_index)
+
+
+def test_a_grid_beyond_the_data_warns_and_is_recorded():
+    # Data on [19.5, 21.5] only, the safe box [19, 22]: the mean is extrapolated at both
+    # ends for both actions; data covering the box give no warning.
+    tcl = kdrc.TCL(noise=stats.norm(0, 0.4))
+    problem = kdrc.SafetyProblem(horizon=3, actions=[[0.0], [1.0]], safe_set=kdrc.Box([19], [22]))
+    narrow = kdrc.sample_transitions(tcl, 1000, lower=[19.5], upper=[21.5], seed=0)
+    model = AdditiveNoiseModel().fit(narrow, actions=problem.action_array)
+    with pytest.warns(kdrc.KdrcSupportWarning, match=r"reaches past the states where action"):
+        res = solve_additive(problem, model, cells=300)
+    assert len(res.metadata["extrapolated"]) == 2
+    assert res.metadata["extrapolated"][0]["grid"] == [19.0, 22.0]
+    wide = kdrc.sample_transitions(tcl, 1000, lower=[19], upper=[22], seed=0)
+    model = AdditiveNoiseModel().fit(wide, actions=problem.action_array)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", kdrc.KdrcSupportWarning)
+        assert solve_additive(problem, model, cells=300).metadata["extrapolated"] == []

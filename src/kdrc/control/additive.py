@@ -39,7 +39,7 @@ import numpy as np
 
 from kdrc.ambiguity.calibrated import Calibrated, _thresholds
 from kdrc.ambiguity.nominal import Nominal
-from kdrc.core.errors import InputError
+from kdrc.core.errors import InputError, KdrcSupportWarning
 from kdrc.core.problems import Box, CostProblem, Problem
 from kdrc.core.provenance import run_metadata
 from kdrc.core.validation import as_matrix, check_is_fitted
@@ -69,6 +69,10 @@ CONSTRUCTION = (
 
 #: Default cells per axis of the grid, by state dimension (d >= 4: give ``cells``).
 DEFAULT_CELLS = {1: 3000, 2: 150, 3: 40}
+
+#: Beyond this fraction of an action's data range (per coordinate), a grid box that
+#: reaches past the states where the action was taken gets a KdrcSupportWarning.
+EXTRAPOLATION_TOL = 0.02
 
 #: The largest rank correlation between residual coordinates that the product-law grid
 #: DP (d >= 2) accepts.
@@ -149,6 +153,41 @@ def _grid_box(problem: Problem, d: int, lower, upper) -> tuple[np.ndarray, np.nd
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
         raise InputError(f"the grid box must be finite with upper > lower: {lo} .. {hi}")
     return lo, hi
+
+
+def _check_extrapolation(model: AdditiveNoiseModel, actions, lo, hi) -> list[dict]:
+    """Warn (once) where the grid box reaches past the states an action was taken at: the
+    mean is extrapolated there (by its affine part).  Returns what was found."""
+    import warnings
+
+    tr = model.transitions_
+    found = []
+    for a in actions:
+        rows = np.all(tr.actions == a[None, :], axis=1)
+        X = tr.states[rows]
+        dlo, dhi = X.min(axis=0), X.max(axis=0)
+        tol = EXTRAPOLATION_TOL * np.maximum(dhi - dlo, 1e-12)
+        for c in np.flatnonzero((lo < dlo - tol) | (hi > dhi + tol)):
+            found.append(
+                {
+                    "action": a.tolist(),
+                    "coordinate": int(c),
+                    "grid": [float(lo[c]), float(hi[c])],
+                    "data": [float(dlo[c]), float(dhi[c])],
+                }
+            )
+    if found:
+        f = found[0]
+        more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
+        warnings.warn(
+            f"the grid box {f['grid']} on coordinate {f['coordinate']} reaches past the states "
+            f"where action {f['action']} was taken ({f['data'][0]:.4g} to {f['data'][1]:.4g})"
+            f"{more}: the additive model's mean is extrapolated there, so values near those "
+            "edges rest on no transitions",
+            KdrcSupportWarning,
+            stacklevel=3,
+        )
+    return found
 
 
 def _check_independence(model: AdditiveNoiseModel) -> None:
@@ -293,6 +332,12 @@ def solve_additive(
         calibrated, or calibrated on a cost problem or in d >= 2.
     ResidualCheckError
         d >= 2 and residual coordinates correlated beyond :data:`MAX_CORRELATION`.
+
+    Warns
+    -----
+    KdrcSupportWarning
+        The grid box reaches past the states where an action was taken (by more than
+        :data:`EXTRAPOLATION_TOL` of their range): the mean is extrapolated there.
     """
     if not isinstance(model, AdditiveNoiseModel):
         raise InputError(f"solve_additive needs an AdditiveNoiseModel, got {type(model).__name__}")
@@ -319,6 +364,7 @@ def solve_additive(
             "kdrc.solve(problem, cme, kdrc.Calibrated(...)) with the embedding"
         )
     lo, hi = _grid_box(problem, d, lower, upper)
+    extrapolated = _check_extrapolation(model, actions, lo, hi)
     if cells is None:
         if d not in DEFAULT_CELLS:
             raise InputError(f"give cells= (per axis) for a {d}-D grid; the defaults cover d <= 3")
@@ -378,6 +424,7 @@ def solve_additive(
         "ambiguity": type(ambiguity).__name__,
         **({"certificate": extra} if extra else {}),
         "grid": {"lower": lo.tolist(), "upper": hi.tolist(), "cells": list(shape)},
+        "extrapolated": extrapolated,
         "model": model.summary(),
     }
     return AdditiveResult(problem, model, grid, P, values, policy_index, metadata)
