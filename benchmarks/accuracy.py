@@ -157,31 +157,29 @@ def one_dataset(case: Case, seed: int, estimator: str = "cme") -> dict:
     data = kdrc.sample_transitions(
         case.system, case.samples, lower=case.lower, upper=case.upper, seed=seed
     )
+    actions = case.problem.action_array
     if estimator == "additive":
-        model = kdrc.AdditiveNoiseModel().fit(data, actions=case.problem.action_array)
+        model = kdrc.AdditiveNoiseModel().fit(data, actions=actions)
         t1 = time.perf_counter()
         res = kdrc.solve_additive(case.problem, model, points=case.points)
-        t2 = time.perf_counter()
         chosen = [(s["length_scale_factor"], s["regularization"]) for s in model.selection_]
-        return {
-            "seed": seed,
-            "values": res.values[0, 0],
-            "fit_s": t1 - t0,
-            "solve_s": t2 - t1,
-            "lambda": [c[1] for c in chosen],
-            "state_kernel": f"additive: (factor, λ) per action and coordinate {chosen}",
-        }
-    cme = kdrc.ConditionalMeanEmbedding().fit(data, actions=case.problem.action_array)
-    t1 = time.perf_counter()
-    res = kdrc.solve(case.problem, cme, points=case.points)
+        lam, kernel = (
+            [c[1] for c in chosen],
+            f"additive: (factor, λ) per action and coordinate {chosen}",
+        )
+    else:
+        cme = kdrc.ConditionalMeanEmbedding().fit(data, actions=actions)
+        t1 = time.perf_counter()
+        res = kdrc.solve(case.problem, cme, points=case.points)
+        lam, kernel = float(cme.regularization_), repr(cme.kernel_.state)
     t2 = time.perf_counter()
     return {
         "seed": seed,
         "values": res.values[0, 0],
         "fit_s": t1 - t0,
         "solve_s": t2 - t1,
-        "lambda": float(cme.regularization_),
-        "state_kernel": repr(cme.kernel_.state),
+        "lambda": lam,
+        "state_kernel": kernel,
     }
 
 

@@ -43,6 +43,7 @@ from scipy import stats
 from threadpoolctl import threadpool_limits
 
 import kdrc
+from kdrc.embedding.additive import EmpiricalLaw  # the residuals' step CDF
 from kdrc.embedding.selection import select_regularization
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -68,20 +69,6 @@ class TabulatedNoise:
         return float(self.t[0]), float(self.t[-1])
 
 
-class EmpiricalNoise:
-    """The empirical law of residuals ``w`` (a step CDF): exact cell masses in grid_dp."""
-
-    def __init__(self, w: np.ndarray) -> None:
-        self.w = np.sort(np.asarray(w, dtype=float).ravel())
-
-    def cdf(self, x):
-        x = np.asarray(x, dtype=float)
-        return np.searchsorted(self.w, x, side="right") / self.w.size
-
-    def support(self) -> tuple[float, float]:
-        return float(self.w[0]) - 1e-9, float(self.w[-1]) + 1e-9
-
-
 def kde_noise(w: np.ndarray) -> TabulatedNoise:
     """The residuals' law smoothed by a Gaussian kernel of Silverman's bandwidth."""
     w = np.asarray(w, dtype=float).ravel()
@@ -98,7 +85,7 @@ def oracle_values(case: accuracy.Case, data: kdrc.Transitions, kind: str) -> np.
     """Exact-DP value at the case's points for the known f and an estimated noise law."""
     w = (data.next_states - case.system.mean_next(data.states, data.actions))[:, 0]
     if kind == "empirical":
-        noise = EmpiricalNoise(w)
+        noise = EmpiricalLaw(w)
     elif kind == "kde":
         noise = kde_noise(w)
     elif kind == "gauss":

@@ -37,10 +37,11 @@ from _tcl_workload import tcl_workload  # benchmarks/, on sys.path when run as a
 from kdrc.control.dp import solve
 
 
-def _timed(problem, cme, amb, points, cpu: dict | None = None, name: str = ""):
+def _timed(call, cpu: dict | None = None, name: str = ""):
+    """``call()`` timed (wall clock, and CPU into ``cpu[name]``), with its peak memory."""
     tracemalloc.start()
     t0, c0 = time.perf_counter(), time.process_time()
-    res = solve(problem, cme, amb, points=points)
+    res = call()
     sec = time.perf_counter() - t0
     if cpu is not None:
         cpu.setdefault(name, []).append(time.process_time() - c0)
@@ -75,7 +76,7 @@ def main() -> None:
         for L in levels:
             sets[f"calibrated (levels={L})"] = kdrc.Calibrated(confidence=args.confidence, levels=L)
         first_name = f"calibrated (levels={levels[0]})"
-        _, first, _ = _timed(problem, cme, sets[first_name], points)
+        _, first, _ = _timed(lambda: solve(problem, cme, sets[first_name], points=points))
         times: dict[str, list[float]] = {name: [] for name in sets}
         cpu: dict[str, list[float]] = {}
         peaks: dict[str, int] = {}
@@ -90,18 +91,20 @@ def main() -> None:
                 times[name] = []
         for _ in range(args.repeats):
             for name, amb in sets.items():
-                res, sec, peak = _timed(problem, cme, amb, points, cpu, name)
+                res, sec, peak = _timed(
+                    lambda amb=amb: solve(problem, cme, amb, points=points), cpu, name
+                )
                 times[name].append(sec)
                 peaks[name] = max(peaks.get(name, 0), peak)
             if model is not None:
                 for name, spec in (("additive nominal", None), ("additive calibrated (c)", cal)):
-                    tracemalloc.start()
-                    t0, c0 = time.perf_counter(), time.process_time()
-                    kdrc.solve_additive(problem, model, spec, points=points)
-                    times[name].append(time.perf_counter() - t0)
-                    cpu.setdefault(name, []).append(time.process_time() - c0)
-                    peaks[name] = max(peaks.get(name, 0), tracemalloc.get_traced_memory()[1])
-                    tracemalloc.stop()
+                    _, sec, peak = _timed(
+                        lambda spec=spec: kdrc.solve_additive(problem, model, spec, points=points),
+                        cpu,
+                        name,
+                    )
+                    times[name].append(sec)
+                    peaks[name] = max(peaks.get(name, 0), peak)
     med = {k: statistics.median(v) for k, v in times.items()}
     cmed = {k: statistics.median(v) for k, v in cpu.items()}
     print(

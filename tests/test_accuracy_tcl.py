@@ -18,8 +18,9 @@ accuracy = pytest.importorskip("accuracy")
 
 
 def test_empirical_noise_cdf_is_the_empirical_cdf():
+    # the oracle's noise law is the library's EmpiricalLaw (kdrc.embedding.additive)
     w = np.random.default_rng(0).normal(size=501)
-    noise = tcl.EmpiricalNoise(w)
+    noise = tcl.EmpiricalLaw(w)
     x = np.concatenate([w[:20], np.linspace(-4, 4, 41)])  # at the atoms and between
     expected = (w[None, :] <= x[:, None]).mean(axis=1)
     np.testing.assert_array_equal(noise.cdf(x), expected)

@@ -194,12 +194,17 @@ class _CoordinateFit:
 
     def leverage(self, Z: np.ndarray) -> np.ndarray:
         """``φ(z)ᵀ (ΦᵀΦ + diag(penalty))⁻¹ φ(z)`` at new points (no inverse formed)."""
-        half = linalg.solve_triangular(self.chol, _design(Z, self.features).T, lower=True)
-        return np.einsum("ij,ij->j", half, half)
+        return _leverage(self.chol, _design(Z, self.features))
 
 
 def _design(Z: np.ndarray, features: FeatureMap) -> np.ndarray:
     return np.hstack([np.ones((Z.shape[0], 1)), Z, features.transform(Z)])
+
+
+def _leverage(chol: np.ndarray, Phi: np.ndarray) -> np.ndarray:
+    """``φ_iᵀ A⁻¹ φ_i`` for the rows of ``Phi``, with ``chol`` A's lower Cholesky factor."""
+    half = linalg.solve_triangular(chol, Phi.T, lower=True, check_finite=False)
+    return np.einsum("ij,ij->j", half, half)
 
 
 def loo_ridge(Phi: np.ndarray, Y: np.ndarray, penalty: np.ndarray, *, return_factor=False):
@@ -232,8 +237,7 @@ def loo_ridge(Phi: np.ndarray, Y: np.ndarray, penalty: np.ndarray, *, return_fac
     except linalg.LinAlgError as exc:
         raise NumericalError(f"the ridge system is not positive definite: {exc}") from None
     coef = linalg.cho_solve((c, low), Phi.T @ Y, check_finite=False)
-    half = linalg.solve_triangular(c, Phi.T, lower=True, check_finite=False)
-    leverage = np.einsum("ij,ij->j", half, half)
+    leverage = _leverage(c, Phi)
     if return_factor:
         return coef, Y - Phi @ coef, leverage, np.tril(c)
     return coef, Y - Phi @ coef, leverage
@@ -365,7 +369,7 @@ class AdditiveNoiseModel(BaseEstimator):
         elif A.shape[0] != X.shape[0]:
             raise InputError(f"{A.shape[0]} actions for {X.shape[0]} states")
         index = self.action_index(A)
-        Z = (X - self.state_mean_) / self.state_scale_
+        Z = self._standardised(X)
         out = X.copy()
         for j in np.unique(index):
             rows = index == j
@@ -386,12 +390,16 @@ class AdditiveNoiseModel(BaseEstimator):
         check_is_fitted(self, "fits_")
         X = as_matrix(states, "states", self.state_dim)
         j = int(self.action_index(as_matrix(action, "action", self.action_dim))[0])
-        Z = (X - self.state_mean_) / self.state_scale_
+        Z = self._standardised(X)
         out = np.empty_like(X)
         for c, fit in enumerate(self.fits_[j]):
             z = np.sqrt(stats.chi2.ppf(confidence, max(fit.dof, 1.0)))
             out[:, c] = z * fit.sigma * np.sqrt(np.maximum(fit.leverage(Z), 0.0))
         return out
+
+    def _standardised(self, X: np.ndarray) -> np.ndarray:
+        """States on the scale the mean was fitted on (the data's mean and std)."""
+        return (X - self.state_mean_) / self.state_scale_
 
     def sample_next(self, states, actions, rng: np.random.Generator) -> np.ndarray:
         """One draw of ``x⁺`` per state from the fitted model (for Monte Carlo)."""
@@ -430,10 +438,6 @@ class AdditiveNoiseModel(BaseEstimator):
         if positive(self.max_spread_ratio, "max_spread_ratio") <= 1.0:
             raise InputError(f"max_spread_ratio must be > 1, got {self.max_spread_ratio}")
         return factors, lams
-
-    def _reset_fitted(self) -> None:
-        for name in [k for k in vars(self) if k.endswith("_") and not k.startswith("_")]:
-            delattr(self, name)
 
     def fit(self, transitions: Transitions, *, actions=None) -> AdditiveNoiseModel:
         """Fit the mean per action and pool the residuals.

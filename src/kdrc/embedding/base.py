@@ -47,6 +47,13 @@ class BaseEstimator:
             names.append(p.name)
         return names
 
+    def _reset_fitted(self) -> None:
+        """Forget everything fitted: every attribute that is not a parameter (what a
+        failed or repeated ``fit`` starts from)."""
+        params = set(self._get_param_names())
+        for name in [k for k in vars(self) if k not in params]:
+            delattr(self, name)
+
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         """The estimator's parameters.
 

@@ -220,12 +220,6 @@ class ConditionalMeanEmbedding(FittedStateMixin, BaseEstimator):
         """Whether :meth:`fit` (or :meth:`from_fitted_state`) has completed."""
         return "_factor" in vars(self)
 
-    def _reset_fitted(self) -> None:
-        """Forget everything fitted: every attribute that is not a parameter."""
-        params = set(self._get_param_names())
-        for name in [k for k in vars(self) if k not in params]:
-            delattr(self, name)
-
     def fit(self, transitions: Transitions, *, actions=None) -> ConditionalMeanEmbedding:
         """Fit the embedding to ``transitions`` (one Cholesky factorisation).
 
