@@ -304,9 +304,10 @@ def cache_budget() -> int:
     ``max(CACHE_BYTES, min(MAX_CACHE_BYTES, CACHE_FRACTION × memory_available()))``:
     1.5 GiB at least, and up to 40 % of the available memory (16 GiB at most), so that
     a machine with room keeps the Gram of m = 2·10⁴ transitions (3.2 GB) instead of
-    rebuilding it at every stage (measured on the 4-D CWH, m = 2·10⁴, 10 stages: the
-    solve took 36 s with the Gram kept against about 30 times that rebuilt; see
-    ``docs/accuracy.md``).  :data:`MEMORY_ENV` caps it like every other estimate.
+    rebuilding it at every stage (``benchmarks/bench_cache.py``, the 4-D CWH at
+    m = 1.5·10⁴, 10 stages, one thread, in one run: 19.0 s with the 1.8 GB Gram kept
+    against 94.6 s rebuilt, 5.0 ×).  :data:`MEMORY_ENV` caps it like every other
+    estimate.
     """
     try:
         available, _ = memory_available()
