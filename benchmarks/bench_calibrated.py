@@ -8,10 +8,16 @@ normal path (:func:`_tcl_workload.tcl_workload`), its ``[ambiguity]`` replaced b
 (timed apart); each DP is run ``--repeats`` times, alternating, and the median is
 reported, in wall-clock seconds and in the process's CPU seconds (``time.process_time``:
 on a shared machine the wall clock also counts the time other jobs held the cores, so
-the CPU ratio is the steadier one; both are printed).  The first calibrated solve also
-fills the process's Clopper–Pearson table (:class:`kdrc.solvers.band.CPTable`); its
-time is printed separately ("first") and the ratio is given both with and without it.
-Peak memory of each solve is traced with ``tracemalloc`` (numpy allocations included).
+the CPU ratio is the steadier one; both are printed), after ``--warmup`` untimed
+rounds.  The warm-up matters on this project's machines: a process's first touch of
+memory it has not used before is slow there (about 7-10 ms per MB, against 0.3 ms
+once touched), so the first solves of a process run up to twice as long as later ones.
+What one CLI run pays is measured apart: each method's first solve in a fresh process
+(which also fills the calibrated set's Clopper–Pearson table,
+:class:`kdrc.solvers.band.CPTable`, about 0.5 s).
+Peak memory of each solve is traced with ``tracemalloc`` (numpy allocations included)
+in one more solve of its own, untimed: tracing slows the many-allocation calibrated
+solve by far more than the nominal one, which inflated the ratio of earlier runs.
 
 ``--additive`` also fits :class:`kdrc.AdditiveNoiseModel` to the same transitions and
 times its nominal DP and construction (c) (``kdrc.solve_additive`` without and with
@@ -25,6 +31,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 import tracemalloc
@@ -38,16 +46,42 @@ from kdrc.control.dp import solve
 
 
 def _timed(call, cpu: dict | None = None, name: str = ""):
-    """``call()`` timed (wall clock, and CPU into ``cpu[name]``), with its peak memory."""
-    tracemalloc.start()
+    """``call()`` timed (wall clock, and CPU into ``cpu[name]``), untraced."""
     t0, c0 = time.perf_counter(), time.process_time()
     res = call()
     sec = time.perf_counter() - t0
     if cpu is not None:
         cpu.setdefault(name, []).append(time.process_time() - c0)
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    return res, sec, peak
+    return res, sec
+
+
+def _peak(call) -> int:
+    """Peak traced memory (bytes) of ``call()``, in a run of its own: tracing every numpy
+    allocation slows a solve that makes many (the calibrated one by 0.7-1.8 s at paper
+    size, the nominal one by under 0.2 s), so no timed run is traced."""
+    tracemalloc.start()
+    try:
+        call()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def _first_solve(args) -> float:
+    """Seconds of the first solve (``args.first``: nominal or calibrated) in this process."""
+    with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
+        problem, _, points, cme, _ = tcl_workload(args.samples, args.seed, "defaults", Path(tmp))
+        amb = kdrc.Nominal() if args.first == "nominal" else kdrc.Calibrated(args.confidence)
+        return _timed(lambda: solve(problem, cme, amb, points=points))[1]
+
+
+def _fresh(method: str, args) -> float:
+    """:func:`_first_solve` in a new Python process (nothing allocated or tabulated yet)."""
+    cmd = [sys.executable, __file__, "--first", method, "--samples", str(args.samples)]
+    cmd += ["--seed", str(args.seed), "--threads", str(args.threads)]
+    cmd += ["--confidence", str(args.confidence)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return float(out.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -66,7 +100,19 @@ def main() -> None:
         help="also time the additive-noise model on the same transitions: its nominal DP "
         "and construction (c) (kdrc.solve_additive with Calibrated)",
     )
+    p.add_argument(
+        "--warmup",
+        type=int,
+        default=1,
+        help="untimed rounds of every solve before the timed ones (default 1)",
+    )
+    p.add_argument("--first", default="", help=argparse.SUPPRESS)  # internal: see _fresh
     args = p.parse_args()
+    if args.first:
+        print(_first_solve(args))
+        return
+    # each method's first solve in a process of its own: what one CLI run pays
+    fresh = {name: _fresh(name, args) for name in ("nominal", "calibrated")}
     with threadpool_limits(args.threads), tempfile.TemporaryDirectory() as tmp:
         problem, _, points, cme, fit_s = tcl_workload(
             args.samples, args.seed, "defaults", Path(tmp)
@@ -76,7 +122,6 @@ def main() -> None:
         for L in levels:
             sets[f"calibrated (levels={L})"] = kdrc.Calibrated(confidence=args.confidence, levels=L)
         first_name = f"calibrated (levels={levels[0]})"
-        _, first, _ = _timed(lambda: solve(problem, cme, sets[first_name], points=points))
         times: dict[str, list[float]] = {name: [] for name in sets}
         cpu: dict[str, list[float]] = {}
         peaks: dict[str, int] = {}
@@ -89,22 +134,26 @@ def main() -> None:
             kdrc.solve_additive(problem, model, cal, points=points)  # fills its CP table
             for name in ("additive nominal", "additive calibrated (c)"):
                 times[name] = []
-        for _ in range(args.repeats):
-            for name, amb in sets.items():
-                res, sec, peak = _timed(
-                    lambda amb=amb: solve(problem, cme, amb, points=points), cpu, name
+        calls = {
+            name: (lambda amb=amb: solve(problem, cme, amb, points=points))
+            for name, amb in sets.items()
+        }
+        if model is not None:
+            for name, spec in (("additive nominal", None), ("additive calibrated (c)", cal)):
+                calls[name] = lambda spec=spec: kdrc.solve_additive(
+                    problem, model, spec, points=points
                 )
+        for _ in range(args.warmup):
+            for call in calls.values():
+                res = call()
+        for _ in range(args.repeats):
+            for name, call in calls.items():
+                out, sec = _timed(call, cpu, name)
                 times[name].append(sec)
-                peaks[name] = max(peaks.get(name, 0), peak)
-            if model is not None:
-                for name, spec in (("additive nominal", None), ("additive calibrated (c)", cal)):
-                    _, sec, peak = _timed(
-                        lambda spec=spec: kdrc.solve_additive(problem, model, spec, points=points),
-                        cpu,
-                        name,
-                    )
-                    times[name].append(sec)
-                    peaks[name] = max(peaks.get(name, 0), peak)
+                if name == first_name:
+                    res = out
+        for name, call in calls.items():
+            peaks[name] = _peak(call)
     med = {k: statistics.median(v) for k, v in times.items()}
     cmed = {k: statistics.median(v) for k, v in cpu.items()}
     print(
@@ -118,14 +167,17 @@ def main() -> None:
             f"({', '.join(f'{t:.2f}' for t in times[name])}); CPU median {cmed[name]:.2f} s "
             f"({', '.join(f'{t:.2f}' for t in cpu[name])}); peak {peaks[name] / 2**20:.0f} MiB"
         )
-    print(f"{first_name}, first solve (fills the CP table): {first:.2f} s")
     for name in list(sets)[1:]:
         print(
             f"ratio {name} / nominal: {med[name] / med['nominal']:.2f} (wall), "
             f"{cmed[name] / cmed['nominal']:.2f} (CPU); "
             f"memory ratio {peaks[name] / peaks['nominal']:.2f}"
         )
-    print(f"first solve / nominal: {first / med['nominal']:.2f}")
+    print(
+        f"first solve in a fresh process (fit, first-touch of its memory, the CP table): "
+        f"nominal {fresh['nominal']:.2f} s, calibrated {fresh['calibrated']:.2f} s, "
+        f"ratio {fresh['calibrated'] / fresh['nominal']:.2f}"
+    )
     if args.additive:
         a, c = "additive nominal", "additive calibrated (c)"
         print(

@@ -581,3 +581,57 @@ def test_rows_outside_the_safe_set_are_skipped_without_changing_the_kept_values(
     store = per_gram(bound, gram)
     kept = store[("weights", A.tobytes(), np.flatnonzero(need).tobytes())]
     assert sum(B.shape[1] for _, part in kept for _, B in part[:1]) == need.sum()
+
+
+def test_the_tie_break_from_the_explicit_weights_is_the_nominal_recursion(small_cme, monkeypatch):
+    # With its explicit weights kept, the set computes the tie-break's nominal Q-values in
+    # its own pass over them (float32) instead of the DP's separate nominal backup; the
+    # nominal recursion it carries (tiebreak_values) is then the nominal DP's values at
+    # every row that continues, to float32 rounding (1e-5 over the stages), and the
+    # decisions inside S are those of the DP's own backup.  Without kept weights (the
+    # per-stage solve) the DP's backup runs and the recursion is the nominal one exactly.
+    from kdrc.ambiguity.calibrated import _BoundCalibrated
+
+    problem = _tcl_problem(6)
+    xs = np.linspace(18.8, 22.2, 9)[:, None]
+    nominal = kdrc.solve(problem, small_cme, kdrc.Nominal(), points=xs)
+    own = kdrc.solve(problem, small_cme, kdrc.Calibrated(), points=xs)
+    inside = problem.safe_set.contains(small_cme.transitions_.next_states)
+    diff = np.abs(own.tiebreak_values - nominal.sample_values[..., 0])[:, inside]
+    assert diff.max() < 1e-5  # float32 weights: to rounding, not bitwise
+    np.testing.assert_array_equal(own.tiebreak_values[:, ~inside], 0.0)
+    monkeypatch.setattr(_BoundCalibrated, "gives_nominal", False)
+    separate = kdrc.solve(problem, small_cme, kdrc.Calibrated(), points=xs)
+    np.testing.assert_allclose(separate.tiebreak_values, nominal.sample_values[..., 0], atol=1e-12)
+    np.testing.assert_array_equal(own.sample_values, separate.sample_values)
+    in_s = problem.safe_set.contains(xs)
+    np.testing.assert_array_equal(own.policy_index[..., in_s], separate.policy_index[..., in_s])
+    monkeypatch.setattr(_BoundCalibrated, "max_weight_bytes", 0)
+    monkeypatch.setattr(_BoundCalibrated, "gives_nominal", True)
+    solved = kdrc.solve(problem, small_cme, kdrc.Calibrated(), points=xs)
+    np.testing.assert_allclose(solved.tiebreak_values, nominal.sample_values[..., 0], atol=1e-12)
+
+
+def test_a_nominal_tie_break_needs_the_embedding_when_the_set_cannot_give_it(small_cme):
+    from kdrc.control.backup import bellman_step
+
+    problem = _tcl_problem(2)
+    xs = np.linspace(19.0, 22.0, 4)[:, None]
+    gram = small_cme.query_gram(xs)
+    v = np.full((small_cme.transitions_.m, 1), 0.5)
+    bound = kdrc.MMDBall((0.1,)).bind(small_cme, problem.action_array)
+    with pytest.raises(InputError, match="needs the embedding"):
+        bellman_step(
+            problem, bound, v, gram, problem.action_array, problem.terms(xs), nominal_next=v[:, 0]
+        )
+    step = bellman_step(
+        problem,
+        bound,
+        v,
+        gram,
+        problem.action_array,
+        problem.terms(xs),
+        nominal_next=v[:, 0],
+        cme=small_cme,
+    )
+    assert step.nominal.shape == (4,)

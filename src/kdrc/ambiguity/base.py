@@ -57,10 +57,16 @@ class WorstCase:
         For sets that keep both sides (``Bound.keeps_other_side``): a certified
         bound on the other side, so the exact worst case lies between ``values``
         and ``other``.
+    nominal : (n, M) array or None
+        For sets that give it (``Bound.gives_nominal``) and were passed
+        ``nominal_values``: the nominal expectations of those values, from the set's
+        own weights (the DP's tie-break; rows outside ``needed`` may be 0).  None: the
+        DP computes them by a nominal backup.
     """
 
     values: np.ndarray
     other: np.ndarray | None = None
+    nominal: np.ndarray | None = None
 
 
 @runtime_checkable
@@ -126,6 +132,10 @@ class Bound:
 
     support_points: np.ndarray | None = None
     skips_rows: ClassVar[bool] = False
+    #: ``worst_case`` takes ``nominal_values`` (m,) and may return their nominal
+    #: expectations in ``WorstCase.nominal`` (computed with its own weights, in the same
+    #: pass), sparing the DP the separate nominal backup of its tie-break.
+    gives_nominal: ClassVar[bool] = False
     gap_tol: float = 0.0
     keeps_other_side: bool = False
     calibration: RadiusCalibration | None = None

@@ -222,8 +222,8 @@ def _bin_matrix(k: np.ndarray, L: int, dtype, chunk: int | None):
 def _bin_sums(S, ends: np.ndarray, B: np.ndarray) -> np.ndarray:
     """``Σ_{k_i <= j} B_i`` (L + 1, columns of B): the (sub-)bins' sums in B's dtype, then
     their cumulative sum in float64 (row by row: ``np.cumsum`` along the first axis of a
-    C-ordered array strides across memory and took twice as long; the sums are the same,
-    sequential, in the same order)."""
+    C-ordered array, and ``np.add.reduceat`` over the rows, each took 1.2-1.8 times as
+    long; the sums are the same, sequential, in the same order)."""
     P = S @ B
     Z = np.empty((P.shape[0] + 1, B.shape[1]))
     Z[0] = 0.0
@@ -403,8 +403,20 @@ class _BoundCalibrated(Bound):
             store[key] = cp_table(self.alpha).prepare(self.n_eff(gram, actions, needed))
         return store[key]
 
+    #: ``worst_case`` takes ``nominal_values`` and, from the explicit weights, returns
+    #: their nominal expectations (the DP's tie-break) in the same pass over the weights.
+    gives_nominal: ClassVar[bool] = True
+
     def worst_case(
-        self, values, gram, actions, sense: Sense, *, support_values=None, needed=None
+        self,
+        values,
+        gram,
+        actions,
+        sense: Sense,
+        *,
+        support_values=None,
+        needed=None,
+        nominal_values=None,
     ) -> WorstCase:
         V = check_values(values, gram, 1)
         v = V[:, 0]
@@ -420,6 +432,7 @@ class _BoundCalibrated(Bound):
         if t.size == 0:  # every value at the anchor
             return WorstCase(np.full((n, M, 1), anchor))
         L = t.size
+        nominal = None
         if needed is not None:
             needed = np.asarray(needed, dtype=bool).reshape(-1)
             if needed.shape != (n,):
@@ -454,17 +467,27 @@ class _BoundCalibrated(Bound):
                 first[j] = int(k.min())
                 bins.append(_bin_matrix(k, L, B.dtype, CHUNK if single else None))
             lookup = cp_table(self.alpha).lookup_prepared
+            if nominal_values is not None:  # each action's nominal values, in B's dtype
+                vn = np.asarray(nominal_values, dtype=float).reshape(-1)
+                if vn.shape != (u.shape[0],):
+                    raise InputError(
+                        f"nominal_values has {vn.size} entries for {u.shape[0]} samples"
+                    )
+                nominal = np.zeros((n, M))
+                vn_j = [vn[idx].astype(B.dtype) for idx, B in blocks[0][1]]
             for sl, part in blocks:
                 E = np.zeros((_rows(sl), M, L + 1))
                 for j, (_, B) in enumerate(part):
                     if bins[j] is not None:
                         E[:, j, :] = _bin_sums(*bins[j], B).T
+                        if nominal_values is not None:  # float32: to about 1e-6 (a tie-break)
+                            nominal[sl, j] = vn_j[j] @ B
                 F = self._band_cdf(E, slack, sl, first)
                 U = lookup(table, offsets[sl], F)
                 np.subtract(1.0, U, out=U)
                 lower[sl] = U @ gaps  # band_lower
         out = anchor + lower if sense == "inf" else anchor - lower
-        return WorstCase(out[..., None])
+        return WorstCase(out[..., None], nominal=nominal)
 
     def _band_cdf(self, E: np.ndarray, slack, sl: slice, first: np.ndarray) -> np.ndarray:
         """The CDF (w, M, L) of a block of queries from its bin sums ``E`` (w, M, L + 1):

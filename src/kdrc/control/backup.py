@@ -17,6 +17,7 @@ import numpy as np
 
 from kdrc.ambiguity.base import BoundAmbiguity
 from kdrc.ambiguity.nominal import Nominal
+from kdrc.core.errors import InputError
 from kdrc.core.problems import Problem, StageTerms
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.embedding.gram import QueryGram
@@ -39,12 +40,15 @@ class Backup:
     other_q : (n, M, R) array or None
         The other side of the worst case (sets with ``keeps_other_side``), before
         the problem's stage terms are applied: see :func:`other_side`.
+    nominal : (n,) array or None
+        With ``nominal_next``: the nominal recursion's values at this stage.
     """
 
     values: np.ndarray
     policy: np.ndarray
     q: np.ndarray
     other_q: np.ndarray | None = None
+    nominal: np.ndarray | None = None
 
 
 def bellman_step(
@@ -57,6 +61,8 @@ def bellman_step(
     *,
     support_values: np.ndarray | None = None,
     tiebreak: np.ndarray | None = None,
+    nominal_next: np.ndarray | None = None,
+    cme: ConditionalMeanEmbedding | None = None,
 ) -> Backup:
     """One robust Bellman backup at a batch of query states.
 
@@ -79,15 +85,34 @@ def bellman_step(
         relative 1e-9, or to the set's certified gap), the one with the best
         ``tiebreak`` (the nominal Q-value) is taken.  Without it, ties go to the
         first action.
+    nominal_next : (m,) array, optional
+        The nominal recursion's next values: the tie-break is then their nominal
+        Q-value (replacing ``tiebreak``) and ``Backup.nominal`` this stage's nominal
+        values.  A set that ``gives_nominal`` computes the expectations with its own
+        weights in the same pass; otherwise a nominal backup with ``cme`` does
+        (:func:`nominal_q`).
+    cme : ConditionalMeanEmbedding, optional
+        The embedding, for that nominal backup.
 
     Returns
     -------
     Backup
     """
     needed = problem.continues(terms) if bound.skips_rows else None
+    extra = {}
+    if nominal_next is not None and getattr(bound, "gives_nominal", False):
+        extra["nominal_values"] = np.asarray(nominal_next, dtype=float).reshape(-1)
     wc = bound.worst_case(
-        v_next, gram, actions, problem.sense, support_values=support_values, needed=needed
+        v_next, gram, actions, problem.sense, support_values=support_values, needed=needed, **extra
     )
+    nominal = None
+    if nominal_next is not None:
+        if wc.nominal is not None:
+            nominal, tiebreak = _nominal_from(problem, wc.nominal, terms)
+        elif cme is None:
+            raise InputError("bellman_step: nominal_next needs the embedding (cme)")
+        else:
+            nominal, tiebreak = nominal_q(problem, cme, nominal_next, gram, actions, terms)
     # Decide on the unclipped Q-values and clip only the value: clipping is monotone, so
     # the value is the same, but bounds below 0 for every action still rank them.
     q = problem.q_values(wc.values, terms)
@@ -98,7 +123,7 @@ def bellman_step(
         slack = bound.gap_tol * (float(np.ptp(vals_next)) if vals_next.size else 0.0)
     idx = _choose(q, tiebreak, maximize=problem.maximize, slack=slack)
     best = np.take_along_axis(q, idx[:, None, :], 1)[:, 0, :]
-    return Backup(problem.stage_values(best, terms), idx, q, wc.other)
+    return Backup(problem.stage_values(best, terms), idx, q, wc.other, nominal)
 
 
 def other_side(
@@ -144,3 +169,12 @@ def nominal_q(
     decisions (e.g. when every robust bound is 0)."""
     step = bellman_step(problem, Nominal().bind(cme), v_nominal_next[:, None], gram, actions, terms)
     return step.values[:, 0], step.q[:, :, 0]
+
+
+def _nominal_from(
+    problem: Problem, expectations: np.ndarray, terms: StageTerms
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`nominal_q` from the nominal expectations (n, M) a set computed itself."""
+    q = problem.q_values(np.asarray(expectations, dtype=float)[:, :, None], terms)
+    best, _ = problem.best(q)
+    return problem.stage_values(best, terms)[:, 0], q[:, :, 0]

@@ -24,7 +24,7 @@ import numpy as np
 
 from kdrc.ambiguity.base import AmbiguitySet, stage_bytes, stage_flops
 from kdrc.ambiguity.nominal import Nominal
-from kdrc.control.backup import bellman_step, nominal_q, other_side
+from kdrc.control.backup import bellman_step, other_side
 from kdrc.control.result import DPResult, ValueBounds
 from kdrc.core import resources
 from kdrc.core.errors import InputError, KdrcSupportWarning, ShapeError
@@ -287,12 +287,19 @@ def solve(
                 gram = cache if cache is not None else cme.query_gram(Q[sl])
                 sv = None if extra is None else V[k + 1, m + G :]
                 terms = terms_all.rows(sl)
-                qn = None
-                if track:
-                    Vn[k, sl], qn = nominal_q(problem, cme, Vn[k + 1, :m], gram, actions, terms)
                 step = bellman_step(
-                    problem, bound, v_next, gram, actions, terms, support_values=sv, tiebreak=qn
+                    problem,
+                    bound,
+                    v_next,
+                    gram,
+                    actions,
+                    terms,
+                    support_values=sv,
+                    nominal_next=Vn[k + 1, :m] if track else None,
+                    cme=cme,
                 )
+                if track:
+                    Vn[k, sl] = step.nominal
                 V[k, sl] = step.values
                 lo, hi = min(max(sl.start, m), m + G), min(max(sl.stop, m), m + G)
                 pts = slice(lo - sl.start, hi - sl.start)

@@ -9,7 +9,7 @@ import numpy as np
 
 from kdrc.ambiguity.base import AmbiguitySet, BoundAmbiguity
 from kdrc.ambiguity.calibration import RadiusCalibration
-from kdrc.control.backup import bellman_step, nominal_q
+from kdrc.control.backup import bellman_step
 from kdrc.control.bounds import ValueBounds
 from kdrc.control.store import read_result, results_equal, save_result
 from kdrc.core.errors import InputError
@@ -142,16 +142,6 @@ class DPResult:
                 sub_terms = terms.rows(sl)
                 gram = self.cme.query_gram(X[sl])
                 for s, stage in decide:
-                    qn = None
-                    if self.tiebreak_values is not None:
-                        _, qn = nominal_q(
-                            self.problem,
-                            self.cme,
-                            self.tiebreak_values[stage + 1],
-                            gram,
-                            self.problem.action_array,
-                            sub_terms,
-                        )
                     step = bellman_step(
                         self.problem,
                         self.bound,
@@ -162,7 +152,10 @@ class DPResult:
                         support_values=None
                         if self.support_values is None
                         else self.support_values[stage + 1],
-                        tiebreak=qn,
+                        nominal_next=None
+                        if self.tiebreak_values is None
+                        else self.tiebreak_values[stage + 1],
+                        cme=self.cme,
                     )
                     vals[s, sl], idx[s, sl] = step.values, step.policy
                 del gram
