@@ -440,7 +440,13 @@ def main() -> None:
     elapsed = time.perf_counter() - t0
 
     print(
-        f"{args.system}, noise {args.noise} (sd {args.noise_sd}), horizon {args.horizon}, "
+        f"{args.system}, noise "
+        + (
+            f"{args.noise} (sd {args.noise_sd})"
+            if args.system == "tcl"
+            else f"normal (sd {system.noise_sd})"
+        )
+        + f", horizon {args.horizon}, "
         f"m = {args.samples}, "
         f"K = {args.datasets} data sets, {int(inside.sum())} grid points in S, "
         f"confidence {args.confidence} ({args.replicates} bootstrap replicates); "
