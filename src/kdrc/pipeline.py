@@ -23,6 +23,7 @@ from kdrc.config import (
     load_config,
     resolve_config,
 )
+from kdrc.control.additive import solve_additive
 from kdrc.control.dp import solve
 from kdrc.core import resources
 from kdrc.core.errors import (
@@ -33,9 +34,11 @@ from kdrc.core.errors import (
     NotFittedError,
     ResourceError,
 )
+from kdrc.core.problems import CostProblem
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import check_is_fitted
 from kdrc.embedding.actions import is_delta_choice
+from kdrc.embedding.additive import ResidualCheckError
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import AutoAction, Delta
 
@@ -71,11 +74,18 @@ def solve_config(
 
     Returns
     -------
-    DPResult
-        With ``metadata["config"]`` holding the resolved config as a dict.
+    DPResult or AdditiveResult
+        With ``metadata["config"]`` holding the resolved config as a dict.  With
+        ``[embedding] noise = "additive"``: the :class:`~kdrc.embedding.additive.AdditiveNoiseModel`
+        fitted to the data and :func:`~kdrc.control.additive.solve_additive` on the
+        safe box (a cost problem: on the box of the data's states), an
+        :class:`~kdrc.control.additive.AdditiveResult`.
 
     Raises
     ------
+    ResidualCheckError
+        ``noise = "additive"`` on data that contradict it; the message starts with the
+        problem file's name and names the check (``'spread'``, ``'independence'``).
     ResourceError
         The solve would need more memory than is available
         (:mod:`kdrc.core.resources`): checked from the config alone before the data
@@ -93,6 +103,13 @@ def solve_config(
     if points.size == 0:
         config = replace(config, output=default_grid(tr.states.min(axis=0), tr.states.max(axis=0)))
         points = config.grid()
+    if config.embedding.additive:
+        if cme is not None:
+            raise InputError(
+                "solve_config: noise = 'additive' (embedding.noise) fits its own model; "
+                "an embedding cannot be given"
+            )
+        return _solve_additive(config, tr, problem, ambiguity, points, progress)
     checked = cme is None
     if cme is not None:
         try:
@@ -122,6 +139,51 @@ def solve_config(
     # checked above with the fit (the DP only refuses); a given embedding: the DP checks
     with resources.warned() if checked else contextlib.nullcontext():
         result = solve(problem, cme, ambiguity, points=points, progress=cb)
+    result.metadata["config"] = config_to_dict(resolve_config(config, result))
+    return result
+
+
+def _prefixed(exc: KdrcError, where: str) -> KdrcError:
+    """``exc`` with its message prefixed by ``where`` (a ResidualCheckError keeps its check)."""
+    if isinstance(exc, ResidualCheckError):
+        return ResidualCheckError(exc.check, f"{where}: {exc}")
+    return type(exc)(f"{where}: {exc}")
+
+
+def _solve_additive(config: Config, tr: Transitions, problem, ambiguity, points, progress):
+    """``noise = "additive"``: fit the additive-noise model and solve it on its grid."""
+    source = str(config.source or "config")
+    model = config.embedding.build_additive()
+    if progress is not None:
+        progress("fit", 0, 1)
+    try:
+        model.fit(tr, actions=problem.action_array)
+    except ConfigError:
+        raise
+    except KdrcError as exc:
+        raise _prefixed(exc, f"{source}: fitting the additive-noise model") from None
+    if progress is not None:
+        progress("fit", 1, 1)
+        progress("solve", 0, 1)
+    lower = upper = None
+    if isinstance(problem, CostProblem):  # no safe box: the box of the data's states
+        lower, upper = tr.states.min(axis=0), tr.states.max(axis=0)
+    try:
+        result = solve_additive(
+            problem,
+            model,
+            ambiguity,
+            points=points,
+            cells=config.embedding.cells,
+            lower=lower,
+            upper=upper,
+        )
+    except ConfigError:
+        raise
+    except KdrcError as exc:
+        raise _prefixed(exc, f"{source}: solving the additive-noise model") from None
+    if progress is not None:
+        progress("solve", 1, 1)
     result.metadata["config"] = config_to_dict(resolve_config(config, result))
     return result
 

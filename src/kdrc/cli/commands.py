@@ -123,7 +123,6 @@ def solve(
     reads it back.
     """
     from kdrc.config import load_config
-    from kdrc.control.store import save_result
     from kdrc.io.folders import check_output_dir
     from kdrc.io.tables import file_sha256
     from kdrc.pipeline import solve_config
@@ -150,14 +149,26 @@ def solve(
                     "solve_seconds": times.get("solve_seconds"),
                     "run_seconds": round(time.perf_counter() - t0, 3),
                 }
-                path = save_result(result, out, force=force, config=cfg, metadata=meta)
+                path = result.save(out, force=force, config=cfg, metadata=meta)
         if not quiet:
-            cme = result.cme
             _print_table(_summary_table(result, f"{problem.name}: values at stage 0"))
-            _print_err(
-                f"kernel {cme.kernel_}, λ = {cme.regularization_:.6g} ({cme.convention}); "
-                f"wrote {path}"
-            )
+            _print_err(f"{_model_words(result)}; wrote {path}")
+
+
+def _model_words(result) -> str:
+    """The fitted transition model in words, for the line under the summary table."""
+    model = getattr(result, "model", None)
+    if model is None:
+        cme = result.cme
+        return f"kernel {cme.kernel_}, λ = {cme.regularization_:.6g} ({cme.convention})"
+    cells = "×".join(str(c) for c in result.metadata["grid"]["cells"])
+    sd = ", ".join(f"{x:.4g}" for x in model.residuals_.std(axis=0))
+    cert = result.metadata.get("certificate")
+    how = "nominal" if cert is None else f"calibrated (construction (c), {cert['confidence']:g})"
+    return (
+        f"additive-noise model: {model.residuals_.shape[0]} pooled residuals (sd {sd}), "
+        f"grid of {cells} cells, {how}"
+    )
 
 
 # -------------------------------------------------------------------- validate

@@ -26,6 +26,7 @@ from pydantic import (
     Strict,
     ValidationInfo,
     WithJsonSchema,
+    model_serializer,
     model_validator,
 )
 
@@ -350,11 +351,40 @@ class ApproximationConfig(SpecTable):
     registry: ClassVar[Mapping[str, type]] = APPROXIMATIONS
 
 
+#: ``[embedding] noise``: the transition model (the conditional mean embedding, or the
+#: additive-noise model :class:`~kdrc.embedding.additive.AdditiveNoiseModel`).
+NOISE_MODELS = ("kernel", "additive")
+#: Keys of ``[embedding]`` that only the conditional mean embedding reads.
+KERNEL_ONLY_KEYS = (
+    "regularization",
+    "convention",
+    "bandwidth",
+    "normalize",
+    "selection_subsample",
+    "approximation",
+    "factorization",
+)
+#: Keys of ``[embedding]`` that only the additive-noise model reads.
+ADDITIVE_ONLY_KEYS = ("cells", "max_spread_ratio")
+#: Ambiguity sets the additive-noise model's grid DP takes.
+ADDITIVE_AMBIGUITY = ("nominal", "calibrated")
+
+
 @section
 class EmbeddingConfig(Section):
-    """``[embedding]``: parameters of the conditional mean embedding (defaults: the
-    library's; ``bandwidth``: ``"fixed"`` when ``[kernel]`` gives a state kernel)."""
+    """``[embedding]``: the transition model and its parameters.
 
+    ``noise = "kernel"`` (the default): the conditional mean embedding (defaults: the
+    library's; ``bandwidth``: ``"fixed"`` when ``[kernel]`` gives a state kernel).
+    ``noise = "additive"``: the additive-noise model ``x⁺ = f(x, a) + w``
+    (:class:`~kdrc.embedding.additive.AdditiveNoiseModel`, solved on a grid by
+    :func:`~kdrc.control.additive.solve_additive`); it reads ``seed`` (its Nyström
+    subsample), ``cells`` (of the grid, per axis; default the solver's by dimension)
+    and ``max_spread_ratio`` (its residual check; default the model's), and refuses the
+    embedding's own keys (:data:`KERNEL_ONLY_KEYS`).
+    """
+
+    noise: Literal["kernel", "additive"] = "kernel"
     regularization: Literal["auto"] | Positive = "auto"
     convention: Literal["unscaled", "paper"] = _lib_default("convention")
     bandwidth: Literal["auto", "fixed"] = "auto" if _lib_default("bandwidth") == "auto" else "fixed"
@@ -363,6 +393,50 @@ class EmbeddingConfig(Section):
     selection_subsample: Annotated[int, Strict(), Field(ge=2)] = _lib_default("selection_subsample")
     approximation: ApproximationConfig | None = None
     factorization: Literal["auto", "dense"] = _lib_default("factorization")
+    cells: Counts | None = None
+    max_spread_ratio: Annotated[float, Strict(), Field(gt=1.0, allow_inf_nan=False)] | None = None
+
+    @classmethod
+    def prepare(cls, data: dict, context: Mapping) -> dict:
+        noise = data.get("noise", "kernel")
+        if noise == "additive":
+            for k in KERNEL_ONLY_KEYS:
+                if k in data:
+                    raise fail(
+                        "is a setting of the conditional mean embedding; noise = 'additive' "
+                        "(embedding.noise) fits its own kernel-ridge mean and reads only seed, "
+                        "cells and max_spread_ratio: drop this key or the noise key",
+                        key=k,
+                    )
+        elif noise == "kernel":
+            for k in ADDITIVE_ONLY_KEYS:
+                if k in data:
+                    raise fail(
+                        "is a setting of the additive-noise model: it needs noise = 'additive' "
+                        "(embedding.noise; default 'kernel', the conditional mean embedding)",
+                        key=k,
+                    )
+        return data
+
+    @model_serializer(mode="wrap")
+    def _written(self, handler) -> dict:
+        """The table as written: only the keys the chosen model reads."""
+        out = handler(self)
+        drop = KERNEL_ONLY_KEYS if self.noise == "additive" else ADDITIVE_ONLY_KEYS
+        return {k: v for k, v in out.items() if k not in drop}
+
+    @property
+    def additive(self) -> bool:
+        """Whether the transition model is the additive-noise model."""
+        return self.noise == "additive"
+
+    def build_additive(self):
+        """An unfitted :class:`~kdrc.embedding.additive.AdditiveNoiseModel` (``seed`` and,
+        if given, ``max_spread_ratio``; its other parameters the model's defaults)."""
+        from kdrc.embedding.additive import AdditiveNoiseModel
+
+        extra = {} if self.max_spread_ratio is None else {"max_spread_ratio": self.max_spread_ratio}
+        return AdditiveNoiseModel(seed=self.seed, **extra)
 
     @model_validator(mode="after")
     def _exact_only(self) -> EmbeddingConfig:

@@ -12,6 +12,7 @@ from pydantic import Field, ValidationInfo, model_validator
 from pydantic.json_schema import SkipJsonSchema
 
 from kdrc.config.models import (
+    ADDITIVE_AMBIGUITY,
     SHIFT_INVARIANT,
     AmbiguityConfig,
     BoxConfig,
@@ -26,6 +27,7 @@ from kdrc.config.models import (
 from kdrc.config.specs import Section, fail, section, wrap_build
 from kdrc.core.errors import ConfigError, KdrcError
 from kdrc.core.transitions import Transitions
+from kdrc.embedding.additive import DEFAULT_GRID_CELLS
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import StateActionKernel
 
@@ -95,7 +97,9 @@ class Config(Section):
                 raise fail("missing section (required)", key=f"[{s}]")
         kernel = data.get("kernel")
         emb = data.get("embedding", {})
-        if isinstance(kernel, dict) and "state" in kernel and isinstance(emb, dict):
+        additive = isinstance(emb, dict) and emb.get("noise") == "additive"
+        keep = isinstance(kernel, dict) and "state" in kernel and isinstance(emb, dict)
+        if keep and not additive:
             data["embedding"] = {"bandwidth": "fixed", **emb}  # keep the kernel's bandwidth
         if context.get("source") is not None:
             data["source"] = Path(context["source"])
@@ -121,6 +125,8 @@ class Config(Section):
                     key="embedding.approximation",
                 )
         self._check_problem(n, p)
+        if self.embedding.additive:
+            self._check_additive(n)
         self._check_output(n, reading=bool(info.context and "base_dir" in info.context))
         try:
             self.problem.build()  # any remaining check of the core objects
@@ -153,6 +159,51 @@ class Config(Section):
             if getattr(pc, key) is not None:
                 sq = _square(getattr(pc, key), m, f"problem.{key}")
                 object.__setattr__(pc, key, sq)
+
+    def _check_additive(self, n: int) -> None:
+        """``noise = "additive"``: no kernel, a set its grid DP takes, the grid's cells."""
+        if self.kernel is not None:
+            raise fail(
+                "noise = 'additive' (embedding.noise) fits its own kernel-ridge mean; a "
+                "[kernel] table configures the conditional mean embedding: drop one of them",
+                key="kernel",
+            )
+        t = self.ambiguity.type
+        if t not in ADDITIVE_AMBIGUITY:
+            raise fail(
+                f"noise = 'additive' (embedding.noise) takes ambiguity.type "
+                f"{' or '.join(map(repr, ADDITIVE_AMBIGUITY))}, got {t!r} (the MMD and moment "
+                "sets need the conditional mean embedding: noise = 'kernel')",
+                key="ambiguity.type",
+            )
+        if t == "calibrated" and (n != 1 or self.problem.type == "cost"):
+            raise fail(
+                "calibrated with noise = 'additive' (construction (c)) certifies 1-D safety "
+                f"and reach-avoid problems; this one is {n}-D {self.problem.type}: use "
+                "noise = 'kernel' for it",
+                key="ambiguity.type",
+            )
+        cells = self.embedding.cells
+        if cells is None:
+            if n not in DEFAULT_GRID_CELLS:
+                raise fail(
+                    f"missing: the additive model's grid needs cells per axis for a {n}-D "
+                    f"state (defaults cover d <= {max(DEFAULT_GRID_CELLS)})",
+                    key="embedding.cells",
+                )
+            return
+        if isinstance(cells, int):
+            cells = (cells,) * n
+        elif len(cells) == 1:
+            cells = tuple(cells) * n
+        elif len(cells) != n:
+            raise fail(
+                f"has {len(cells)} entries; give one count or {n} (one per axis)",
+                key="embedding.cells",
+            )
+        if any(c < 2 for c in cells):
+            raise fail(f"needs at least 2 cells per axis, got {list(cells)}", key="embedding.cells")
+        object.__setattr__(self.embedding, "cells", tuple(int(c) for c in cells))
 
     def _check_output(self, n: int, reading: bool) -> None:
         g = self.output.grid

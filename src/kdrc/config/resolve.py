@@ -26,6 +26,7 @@ from kdrc.config.models import (
 from kdrc.config.problem_file import Config
 from kdrc.core.errors import ResultError
 from kdrc.core.problems import Box, QuadraticCost
+from kdrc.embedding.additive import AdditiveNoiseModel
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.embedding.rkhs import RKHSNorm
 from kdrc.kernels.base import kernel_to_dict
@@ -176,6 +177,34 @@ def _embedding_config(cme: ConditionalMeanEmbedding) -> EmbeddingConfig:
     )
 
 
+#: Parameters of an :class:`AdditiveNoiseModel` that a problem file sets (``[embedding]``
+#: ``seed`` and ``max_spread_ratio``); the others must keep their defaults to be written.
+_ADDITIVE_KEYS = ("seed", "max_spread_ratio")
+
+
+def _is_additive(result) -> bool:
+    return isinstance(getattr(result, "model", None), AdditiveNoiseModel)
+
+
+def _additive_embedding(result) -> EmbeddingConfig:
+    """``[embedding]`` of an additive result: the model's seed and spread check, the grid's
+    cells (its other parameters must be the defaults: a problem file cannot set them)."""
+    model = result.model
+    defaults = AdditiveNoiseModel().get_params()
+    for k, v in model.get_params().items():
+        if k not in _ADDITIVE_KEYS and not np.array_equal(np.asarray(v), np.asarray(defaults[k])):
+            raise ResultError(
+                f"an additive-noise model with {k} = {v!r} cannot be written to a problem file "
+                f"(it sets only {', '.join(_ADDITIVE_KEYS)}; {k} must be {defaults[k]!r})"
+            )
+    return EmbeddingConfig(
+        noise="additive",
+        seed=int(model.seed),
+        cells=tuple(int(c) for c in result.metadata["grid"]["cells"]),
+        max_spread_ratio=float(model.max_spread_ratio),
+    )
+
+
 def resolve_config(config: Config, result) -> Config:
     """The config of a solved result with every default filled in.
 
@@ -185,7 +214,22 @@ def resolve_config(config: Config, result) -> Config:
     state kernel, the output kernel is written as ``[kernel] output`` (and, as
     before, into an mmd-ball's ``norm.kernel``).  Solving the resolved config
     again gives the same result.
+
+    An :class:`~kdrc.control.additive.AdditiveResult` (``noise = "additive"``) gets no
+    ``[kernel]``, the model's ``seed`` and ``max_spread_ratio`` and the grid's ``cells``.
     """
+    if _is_additive(result):
+        return replace(
+            config,
+            kernel=None,
+            embedding=_additive_embedding(result),
+            ambiguity=_ambiguity_config(result.ambiguity),
+            output=(
+                _grid_config(result.points)
+                if result.points.size and config.output.points is None
+                else config.output
+            ),
+        )
     cme = result.cme
     amb = resolved_ambiguity(result.ambiguity, cme)
     kernel = cme.kernel_
@@ -212,7 +256,8 @@ def resolve_config(config: Config, result) -> Config:
 
 
 def config_from_result(result, data: DataConfig | None = None) -> Config:
-    """A resolved config describing a :class:`~kdrc.control.dp.DPResult` made through the API.
+    """A resolved config describing a result made through the API (a
+    :class:`~kdrc.control.dp.DPResult` or an :class:`~kdrc.control.additive.AdditiveResult`).
 
     Raises
     ------
@@ -220,7 +265,7 @@ def config_from_result(result, data: DataConfig | None = None) -> Config:
         The problem or ambiguity set cannot be written as a problem file
         (custom costs or sets).
     """
-    tr = result.cme.transitions_
+    tr = result.model.transitions_ if _is_additive(result) else result.cme.transitions_
     if data is None:
         data = DataConfig(
             path=None,

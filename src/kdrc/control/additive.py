@@ -43,7 +43,7 @@ from kdrc.core.errors import InputError, KdrcSupportWarning
 from kdrc.core.problems import Box, CostProblem, Problem
 from kdrc.core.provenance import run_metadata
 from kdrc.core.validation import as_matrix, check_is_fitted
-from kdrc.embedding.additive import AdditiveNoiseModel, ResidualCheckError
+from kdrc.embedding.additive import DEFAULT_GRID_CELLS, AdditiveNoiseModel, ResidualCheckError
 from kdrc.reference.grid import GridDPResult, grid_dp
 from kdrc.reference.grid_nd import GridDPNDResult, grid_dp_nd
 from kdrc.solvers.band import band_lower, cp_table, monotone_cdf
@@ -68,7 +68,7 @@ CONSTRUCTION = (
 )
 
 #: Default cells per axis of the grid, by state dimension (d >= 4: give ``cells``).
-DEFAULT_CELLS = {1: 3000, 2: 150, 3: 40}
+DEFAULT_CELLS = DEFAULT_GRID_CELLS
 
 #: Beyond this fraction of an action's data range (per coordinate), a grid box that
 #: reaches past the states where the action was taken gets a KdrcSupportWarning.
@@ -95,6 +95,11 @@ class AdditiveResult:
         (the layout of :class:`~kdrc.control.result.DPResult`, one "radius").
     metadata : dict
         The model's selection and residual checks, the grid, the package versions.
+    ambiguity : Nominal or Calibrated
+        The set that was solved for.
+
+    ``save`` writes the result folder of :mod:`kdrc.control.additive_store` (the layout of
+    a :class:`~kdrc.control.result.DPResult`'s); :func:`kdrc.load_result` reads it back.
     """
 
     problem: Problem
@@ -104,12 +109,50 @@ class AdditiveResult:
     values: np.ndarray
     policy_index: np.ndarray
     metadata: dict = field(default_factory=dict)
+    ambiguity: Nominal | Calibrated = field(default_factory=Nominal)
 
     radii: tuple[float, ...] = (0.0,)
 
     @property
     def horizon(self) -> int:
         return self.problem.horizon
+
+    @property
+    def transitions(self):
+        """The transitions the model was fitted to."""
+        return self.model.transitions_
+
+    def _radius_index(self, radius: float | None, index: int | None) -> int:
+        """0, the one "radius" (for the figures of :mod:`kdrc.io.plots`)."""
+        if index not in (None, 0) or (radius is not None and radius != 0.0):
+            raise InputError("an additive result has one value function (radius 0)")
+        return 0
+
+    def save(self, directory, *, force: bool = False, **kwargs):
+        """Write this result to ``directory`` atomically (see
+        :func:`kdrc.control.additive_store.save_additive_result`)."""
+        from kdrc.control.additive_store import save_additive_result
+
+        return save_additive_result(self, directory, force=force, **kwargs)
+
+    def plot(self, ax=None, **kwargs):
+        """Value function at the output points (see :func:`kdrc.io.plots.plot_values`)."""
+        from kdrc.io.plots import plot_values
+
+        return plot_values(self, ax=ax, **kwargs)
+
+    def plot_policy(self, ax=None, **kwargs):
+        """Policy at the output points over stages (see :func:`kdrc.io.plots.plot_policy`)."""
+        from kdrc.io.plots import plot_policy
+
+        return plot_policy(self, ax=ax, **kwargs)
+
+    def __eq__(self, other: object) -> bool:
+        from kdrc.control.additive_store import additive_results_equal
+
+        return isinstance(other, AdditiveResult) and additive_results_equal(self, other)
+
+    __hash__ = None  # type: ignore[assignment]
 
     def value(self, states, stage: int = 0) -> np.ndarray:
         """Value at ``states`` and ``stage`` (linear interpolation of the grid's
@@ -427,4 +470,4 @@ def solve_additive(
         "extrapolated": extrapolated,
         "model": model.summary(),
     }
-    return AdditiveResult(problem, model, grid, P, values, policy_index, metadata)
+    return AdditiveResult(problem, model, grid, P, values, policy_index, metadata, ambiguity)

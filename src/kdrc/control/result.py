@@ -11,7 +11,7 @@ from kdrc.ambiguity.base import AmbiguitySet, BoundAmbiguity
 from kdrc.ambiguity.calibration import RadiusCalibration
 from kdrc.control.backup import bellman_step
 from kdrc.control.bounds import ValueBounds
-from kdrc.control.store import read_result, results_equal, save_result
+from kdrc.control.store import read_manifest, read_result, results_equal, save_result
 from kdrc.core.errors import InputError
 from kdrc.core.problems import Problem
 from kdrc.core.validation import as_matrix
@@ -296,14 +296,22 @@ class DPResult:
         return policy
 
 
-def load_result(directory) -> DPResult:
-    """Load a result saved by :meth:`DPResult.save`; it compares equal to the saved one.
+def load_result(directory):
+    """Load a result saved by :meth:`DPResult.save` (or :meth:`AdditiveResult.save
+    <kdrc.control.additive.AdditiveResult.save>`); it compares equal to the saved one.
 
-    See :func:`kdrc.control.store.read_result` for what is checked and rebuilt.
+    See :func:`kdrc.control.store.read_result` for what is checked and rebuilt; a folder
+    of an additive-noise result (``noise = "additive"``) is read by
+    :func:`kdrc.control.additive_store.read_additive_result` and gives an
+    :class:`~kdrc.control.additive.AdditiveResult`.
 
     Raises
     ------
     ResultError
         The folder is missing, incomplete, damaged or of another format.
     """
+    from kdrc.control.additive_store import KIND, read_additive_result
+
+    if read_manifest(directory, check_hashes=False).get("kind") == KIND:
+        return read_additive_result(directory)
     return DPResult(**read_result(directory))

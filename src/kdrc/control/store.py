@@ -109,9 +109,15 @@ OWN_FILES = (
 # ------------------------------------------------------------------ writing
 
 
+def _transitions(result) -> Transitions:
+    """The transitions of a result: a DPResult's embedding's, an AdditiveResult's model's."""
+    tr = getattr(result, "transitions", None)
+    return tr if tr is not None else result.cme.transitions_
+
+
 def values_table(result) -> tuple[list[str], list[list]]:
     """Header and rows of ``values.csv`` (see the module docstring)."""
-    tr = result.cme.transitions_
+    tr = _transitions(result)
     acts = result.problem.action_array
     header = ["radius", "stage", *tr.state_names, "value", *tr.action_names]
     rows = []
@@ -154,7 +160,7 @@ def values_csv_chunks(result) -> Iterator[str]:
     ten times faster, in the memory of one piece and the points' cells (a horizon of
     10⁵ writes 10⁷ rows).
     """
-    tr = result.cme.transitions_
+    tr = _transitions(result)
     acts = np.asarray(result.problem.action_array)
     header = ["radius", "stage", *tr.state_names, "value", *tr.action_names]
     yield table_csv(header, [])
@@ -430,7 +436,11 @@ def read_result(directory: str | os.PathLike) -> dict[str, Any]:
         The folder is missing, incomplete, damaged or of another format.
     """
     d = Path(directory)
-    read_manifest(d)
+    if read_manifest(d).get("kind") == "additive":
+        raise ResultError(
+            f"{d}: an additive-noise result (noise = 'additive'), not a DPResult's folder: "
+            "kdrc.load_result reads it as an AdditiveResult"
+        )
     try:
         with np.load(d / "result.npz", allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

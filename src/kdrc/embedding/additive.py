@@ -55,6 +55,7 @@ from kdrc.kernels.base import Gaussian
 from kdrc.kernels.features import FeatureMap, Nystrom, fit_feature_map
 
 __all__ = [
+    "DEFAULT_GRID_CELLS",
     "MIN_TRANSITIONS_PER_ACTION",
     "AdditiveNoiseModel",
     "EmpiricalLaw",
@@ -72,6 +73,10 @@ DETERMINISTIC_TOL = 1e-9
 
 #: Quantile bins per state coordinate of the spread check.
 SPREAD_BINS = 4
+
+#: Default cells per axis of the grid that solves a fitted model
+#: (:func:`kdrc.control.solve_additive`), by state dimension (d >= 4: give them).
+DEFAULT_GRID_CELLS = {1: 3000, 2: 150, 3: 40}
 
 
 class ResidualCheckError(InputError):

@@ -144,6 +144,12 @@ def _value_label(problem) -> str:
     )
 
 
+def _transitions(result):
+    """The transitions of a result: a DPResult's embedding's, an AdditiveResult's model's."""
+    tr = getattr(result, "transitions", None)
+    return tr if tr is not None else result.cme.transitions_
+
+
 def _check_points(result) -> int:
     P = np.asarray(result.points)
     if P.size == 0:
@@ -201,7 +207,7 @@ def plot_values(
     if not 0 <= stage <= N:
         raise InputError(f"stage must be in 0..{N}, got {stage}")
     ax = _axes(ax)
-    tr = result.cme.transitions_
+    tr = _transitions(result)
     P = np.asarray(result.points)
     if d == 1:
         if shade:
@@ -234,7 +240,7 @@ def plot_values(
 
 
 def _action_labels(result) -> list[str]:
-    names = result.cme.transitions_.action_names
+    names = _transitions(result).action_names
     out = []
     for a in result.problem.action_array:
         if len(a) == 1:
@@ -265,7 +271,7 @@ def plot_policy(result, ax=None, *, radius: float | None = None, stage: int = 0,
     colors = [f"C{j % 10}" for j in range(M)]
     cmap = ListedColormap(colors)
     norm = BoundaryNorm(np.arange(M + 1) - 0.5, M)
-    tr = result.cme.transitions_
+    tr = _transitions(result)
     P = np.asarray(result.points)
     if d == 1:
         x = P[:, 0]
