@@ -23,7 +23,7 @@ from kdrc.config import (
     load_config,
     resolve_config,
 )
-from kdrc.control.additive import solve_additive
+from kdrc.control.additive import check_independence, solve_additive
 from kdrc.control.dp import solve
 from kdrc.core import resources
 from kdrc.core.errors import (
@@ -38,11 +38,11 @@ from kdrc.core.problems import CostProblem
 from kdrc.core.transitions import Transitions
 from kdrc.core.validation import check_is_fitted
 from kdrc.embedding.actions import is_delta_choice
-from kdrc.embedding.additive import ResidualCheckError
+from kdrc.embedding.additive import AdditiveNoiseModel, ResidualCheckError
 from kdrc.embedding.cme import ConditionalMeanEmbedding
 from kdrc.kernels.base import AutoAction, Delta
 
-__all__ = ["solve_config"]
+__all__ = ["fit_additive", "solve_config"]
 
 
 def solve_config(
@@ -52,6 +52,7 @@ def solve_config(
     progress: Callable[[str, int, int], None] | None = None,
     cme: ConditionalMeanEmbedding | None = None,
     writes: bool = False,
+    model: AdditiveNoiseModel | None = None,
 ):
     """Read the data, fit the embedding and solve the problem a config describes.
 
@@ -67,6 +68,9 @@ def solve_config(
         An embedding already fitted to these transitions with this config's
         kernel and embedding settings (e.g. shared by problem files that differ
         only in the ambiguity set); used as is instead of fitting a new one.
+    model : AdditiveNoiseModel, optional
+        ``noise = "additive"``: a model already fitted to these transitions
+        (:func:`fit_additive`, e.g. before a progress display), used as is.
     writes : bool
         The caller will save the result (``kdrc solve`` does): the time estimate
         that warns about a long run includes writing it
@@ -107,9 +111,11 @@ def solve_config(
         if cme is not None:
             raise InputError(
                 "solve_config: noise = 'additive' (embedding.noise) fits its own model; "
-                "an embedding cannot be given"
+                "an embedding cannot be given (pass model=)"
             )
-        return _solve_additive(config, tr, problem, ambiguity, points, progress)
+        return _solve_additive(config, tr, problem, ambiguity, points, progress, model)
+    if model is not None:
+        raise InputError("solve_config: model= is the additive-noise model's (noise = 'additive')")
     checked = cme is None
     if cme is not None:
         try:
@@ -150,20 +156,51 @@ def _prefixed(exc: KdrcError, where: str) -> KdrcError:
     return type(exc)(f"{where}: {exc}")
 
 
-def _solve_additive(config: Config, tr: Transitions, problem, ambiguity, points, progress):
-    """``noise = "additive"``: fit the additive-noise model and solve it on its grid."""
+def fit_additive(config: Config, transitions: Transitions) -> AdditiveNoiseModel:
+    """The additive-noise model of a ``noise = "additive"`` config fitted to ``transitions``
+    (the problem's actions), with the residual checks its grid DP needs.
+
+    Raises
+    ------
+    ResidualCheckError
+        The residuals contradict additive noise (``"spread"``) or, in d >= 2, are
+        correlated across coordinates (``"independence"``); the message starts with the
+        problem file's name.
+    InputError
+        Too few transitions for an action (named), and the model's other refusals.
+    """
+    if not config.embedding.additive:
+        raise ConfigError(f"{config.source or 'config'}: embedding.noise is not 'additive'")
     source = str(config.source or "config")
     model = config.embedding.build_additive()
-    if progress is not None:
-        progress("fit", 0, 1)
     try:
-        model.fit(tr, actions=problem.action_array)
+        model.fit(transitions, actions=config.build_problem().action_array)
+        check_independence(model)
     except ConfigError:
         raise
     except KdrcError as exc:
         raise _prefixed(exc, f"{source}: fitting the additive-noise model") from None
+    return model
+
+
+def _solve_additive(config: Config, tr: Transitions, problem, ambiguity, points, progress, model):
+    """``noise = "additive"``: fit the additive-noise model and solve it on its grid."""
+    source = str(config.source or "config")
+    if model is None:
+        if progress is not None:
+            progress("fit", 0, 1)
+        model = fit_additive(config, tr)
+        if progress is not None:
+            progress("fit", 1, 1)
+    else:
+        try:
+            check_is_fitted(model, "fits_")
+        except NotFittedError as exc:
+            raise NotFittedError(f"solve_config: the given model: {exc}") from None
+        mt = model.transitions_
+        if mt.m != tr.m or not np.array_equal(mt.next_states, tr.next_states):
+            raise InputError("solve_config: the given model was fitted to other transitions")
     if progress is not None:
-        progress("fit", 1, 1)
         progress("solve", 0, 1)
     lower = upper = None
     if isinstance(problem, CostProblem):  # no safe box: the box of the data's states

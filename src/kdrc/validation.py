@@ -71,8 +71,22 @@ def auto_rollouts(points: int, horizon: int, width: int, radii: int) -> int:
     return int(np.clip(MC_BUDGET_SECONDS / max(per_rollout, 1e-12), 50, 1000))
 
 
+def _additive(result) -> bool:
+    """An :class:`~kdrc.control.additive.AdditiveResult`: its policy is a lookup of the grid
+    DP's cell policy (no query Gram), the same at every call."""
+    from kdrc.control.additive import AdditiveResult
+
+    return isinstance(result, AdditiveResult)
+
+
+def _transitions(result):
+    return result.transitions if _additive(result) else result.cme.transitions_
+
+
 def _block_rows(result) -> int:
     """States per block of a policy evaluation: :data:`POLICY_BLOCK_BYTES` of query Gram."""
+    if _additive(result):
+        return POLICY_BLOCK_BYTES // 8  # a cell lookup per state: no block is needed
     return max(64, POLICY_BLOCK_BYTES // max(1, result.cme.query_bytes(1)))
 
 
@@ -80,6 +94,9 @@ def _blocked_policy(result, radius_index: int, rows: int) -> Callable[[int, np.n
     """The policy of one radius as ``(stage, states) -> actions``, evaluated ``rows`` states
     at a time (bounded memory whatever the number of live states)."""
     from kdrc.distributed import evaluate
+
+    if _additive(result):
+        return result.policy_fn()
 
     def policy(stage: int, states: np.ndarray) -> np.ndarray:
         ev = evaluate(result, states, stage=stage, block_size=rows, scheduler="serial")
@@ -112,6 +129,8 @@ class _PolicyTable:
         return self._cache[key]
 
     def policy(self, radius_index: int) -> Callable[[int, np.ndarray], np.ndarray]:
+        if _additive(self.result):
+            return self.result.policy_fn()
         acts = self.result.problem.action_array
         return lambda stage, states: acts[self.indices(stage, states)[:, radius_index]]
 
@@ -439,7 +458,7 @@ class ValidationPlan:
             advance()
         return Validation(
             problem=prob,
-            state_names=tuple(result.cme.transitions_.state_names),
+            state_names=tuple(_transitions(result).state_names),
             radii=tuple(result.radii),
             points=P,
             computed=result.values[:, 0],
@@ -471,8 +490,8 @@ def plan_validation(
 
     Parameters
     ----------
-    result : DPResult
-        A solved result with output points.
+    result : DPResult or AdditiveResult
+        A solved result with output points (an additive result's policy is its grid's).
     system : a system of :mod:`kdrc.reference.systems`
         The true system, with the result's state and action dimensions.
     rollouts : int, optional
@@ -491,7 +510,7 @@ def plan_validation(
     InputError
         Dimensions that do not match, no output points, a problem without a box safe set.
     """
-    tr = result.cme.transitions_
+    tr = _transitions(result)
     if tr.state_dim != system.state_dim or tr.action_dim != system.action_dim:
         raise InputError(
             f"{source}: the result has {tr.state_dim}-D states and {tr.action_dim}-D "
@@ -502,7 +521,7 @@ def plan_validation(
         raise InputError(f"{source}: the result has no output points to validate")
     auto = rollouts is None
     if auto:
-        width = result.cme.query_bytes(1) // 8
+        width = 1 if _additive(result) else result.cme.query_bytes(1) // 8
         n_roll = auto_rollouts(P.shape[0], result.horizon, width, len(result.radii))
     else:
         n_roll = int(rollouts)

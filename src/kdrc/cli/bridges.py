@@ -114,6 +114,11 @@ def validate_env(
     with _errors():
         read_manifest(directory)
         result = load_result(directory)
+        if hasattr(result, "model"):
+            raise InputError(
+                f"{directory}: --env takes a result of the conditional mean embedding; this one "
+                "is of the additive-noise model (noise = 'additive'): validate it with --system"
+            )
         env = make_env(env_id)
         tr = result.cme.transitions_
         d = int(np.prod(env.observation_space.shape or (0,)))
@@ -174,7 +179,7 @@ def _export_grid(result, points, lower, upper) -> Any:
         if lower or upper:
             raise InputError("--lower and --upper go with --points")
         return None
-    d = result.cme.transitions_.state_dim
+    d = (result.transitions if hasattr(result, "model") else result.cme.transitions_).state_dim
 
     def per_dim(values, option):
         v = _floats(values, option)

@@ -125,7 +125,7 @@ def solve(
     from kdrc.config import load_config
     from kdrc.io.folders import check_output_dir
     from kdrc.io.tables import file_sha256
-    from kdrc.pipeline import solve_config
+    from kdrc.pipeline import fit_additive, solve_config
 
     t0 = time.perf_counter()
     with _errors():
@@ -133,13 +133,15 @@ def solve(
         check_output_dir(out, force)
         tr = cfg.load_data()  # every input is checked before any progress is shown
         cfg.grid()  # the output points (a points file is read and checked here)
+        # the additive model's fit is quick and holds its residual checks: before any output
+        model = fit_additive(cfg, tr) if cfg.embedding.additive else None
         with _Reporter(quiet) as rep:
             rep.info(
                 f"{cfg.data.path}: {tr.m} transitions, state {list(tr.state_names)}, "
                 f"action {list(tr.action_names)}"
             )
             cb, times = rep.solver("")
-            result = solve_config(cfg, transitions=tr, progress=cb, writes=True)
+            result = solve_config(cfg, transitions=tr, progress=cb, writes=True, model=model)
             with rep.step("writing the result"):
                 meta = {
                     **_invocation(ctx),
@@ -282,11 +284,12 @@ def validate(
             _make_system(builtin, noise_sd, noise_uniform)  # an impossible option: say so first
         read_manifest(directory)
         result = load_result(directory)  # no progress yet: an error below is one line
+        tr = result.transitions if hasattr(result, "model") else result.cme.transitions_
         if simulator:
-            sys_, name = user_system(system, result.cme.transitions_), system
+            sys_, name = user_system(system, tr), system
             noise = "the simulator's own"
         else:
-            name = _system_of_result(builtin, result.cme.transitions_)
+            name = _system_of_result(builtin, tr)
             sys_, _, noise = _make_system(name, noise_sd, noise_uniform)
         plan = plan_validation(
             result,

@@ -250,6 +250,11 @@ def sweep(
     with _errors():
         sched = _scheduler(scheduler)
         cfg = load_config(problem)
+        if cfg.embedding.additive:  # (plan_sweep refuses it too; before the options are read)
+            raise InputError(
+                f"{problem}: kdrc sweep varies the embedding's λ and γ and the ambiguity radii; "
+                "embedding.noise = 'additive' has none of them: solve it with kdrc solve"
+            )
         check_output_dir(out, force)
         rad = _floats(radii, "--radii")
         regs = _regularizations(regularization, cfg.embedding.regularization)

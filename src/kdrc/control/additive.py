@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_CELLS",
     "MAX_CORRELATION",
     "AdditiveResult",
+    "check_independence",
     "cumulative_rows",
     "robust_expectation",
     "solve_additive",
@@ -147,6 +148,16 @@ class AdditiveResult:
 
         return plot_policy(self, ax=ax, **kwargs)
 
+    def export_policy(
+        self, path, grid=None, rule: str | None = None, *, radius=None, force: bool = False
+    ):
+        """Write the policy as a standalone policy file (see
+        :meth:`kdrc.control.result.DPResult.export_policy`): on the output grid, or on
+        ``grid``, the grid DP's policy of each point's cell; default rule nearest."""
+        from kdrc.control.export import export_policy
+
+        return export_policy(self, path, grid, rule, radius=radius, force=force)
+
     def __eq__(self, other: object) -> bool:
         from kdrc.control.additive_store import additive_results_equal
 
@@ -233,7 +244,10 @@ def _check_extrapolation(model: AdditiveNoiseModel, actions, lo, hi) -> list[dic
     return found
 
 
-def _check_independence(model: AdditiveNoiseModel) -> None:
+def check_independence(model: AdditiveNoiseModel) -> None:
+    """Refuse (:class:`ResidualCheckError` ``"independence"``) a fitted model whose residual
+    coordinates are rank-correlated beyond :data:`MAX_CORRELATION`: the grid DP in d >= 2
+    integrates the noise as a product of its coordinates' laws (a no-op in 1-D)."""
     corr = np.asarray(model.residual_checks_["rank_correlation"])
     off = np.abs(corr - np.eye(corr.shape[0]))
     i, j = np.unravel_index(int(np.argmax(off)), off.shape)
@@ -449,7 +463,7 @@ def solve_additive(
         )
         shape: tuple[int, ...] = (n_cells,)
     else:
-        _check_independence(model)
+        check_independence(model)
         grid = grid_dp_nd(model, problem, lo, hi, cells)
         shape = tuple(int(c) for c in grid.shape)
     P = np.zeros((0, d)) if points is None else as_matrix(points, "points", d)

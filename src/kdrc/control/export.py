@@ -22,8 +22,16 @@ from kdrc.kernels.base import Delta
 __all__ = ["default_rule", "export_policy", "result_dataframe", "result_repr", "result_xarray"]
 
 
+def _additive(result) -> bool:
+    """An AdditiveResult (its policy is its grid DP's cell policy, a finite action set)."""
+    return hasattr(result, "model") and hasattr(result, "grid")
+
+
 def default_rule(result) -> str:
-    """``"nearest"`` for a discrete action kernel (delta), ``"multilinear"`` otherwise."""
+    """``"nearest"`` for a discrete action kernel (delta) or an additive result's finite
+    action set, ``"multilinear"`` otherwise."""
+    if _additive(result):
+        return "nearest"
     return "nearest" if isinstance(result.cme.kernel_.action, Delta) else "multilinear"
 
 
@@ -40,7 +48,8 @@ def export_policy(
 
     Parameters
     ----------
-    result : DPResult
+    result : DPResult or AdditiveResult
+        An additive result's policy is its grid DP's (the policy of each state's cell).
     path : path-like
     grid : sequence of 1-D arrays, optional
         One strictly increasing array of coordinates per state dimension; the policy is
@@ -59,7 +68,7 @@ def export_policy(
     Path
     """
     r = result._radius_index(radius, None)
-    tr = result.cme.transitions_
+    tr = result.transitions if _additive(result) else result.cme.transitions_
     d = tr.state_dim
     rule = default_rule(result) if rule is None else rule
     N = result.horizon
@@ -77,8 +86,11 @@ def export_policy(
         axes = check_axes(grid, d)
         mesh = np.meshgrid(*axes, indexing="ij")
         P = np.column_stack([m.reshape(-1) for m in mesh])
-        # every stage from one query Gram (and one set of the set's weights) per block
-        _, idx = result.evaluate_stages(P)  # (N, n, R)
+        if _additive(result):  # the grid DP's policy in each point's cell
+            g = result.grid
+            idx = g.policy_index.reshape(N, -1)[:, g.cell_index(P)][:, :, None]
+        else:  # every stage from one query Gram (and one set of the set's weights) per block
+            _, idx = result.evaluate_stages(P)  # (N, n, R)
         table = idx[:, :, r].reshape((N, *(len(a) for a in axes)))
     return write_policy(
         path,

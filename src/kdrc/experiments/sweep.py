@@ -461,13 +461,19 @@ def plan_sweep(
     ------
     InputError
         Radii the set cannot take, seeds without a system or a box, a system whose
-        dimensions are not the file's.
+        dimensions are not the file's; a file with ``embedding.noise = "additive"``.
     """
     from kdrc.io.tables import file_sha256
     from kdrc.reference.systems import TransitionSampler
     from kdrc.validation import exact_solver
 
     start = time.perf_counter()
+    if config.embedding.additive:
+        raise InputError(
+            f"{config.source or 'config'}: a sweep varies the embedding's λ and γ and the "
+            "ambiguity radii; embedding.noise = 'additive' has none of them (its model chooses "
+            "its own): solve it with kdrc solve"
+        )
     rad = None if radii is None else tuple(float(r) for r in radii)
     amb = _sweep_ambiguity(config, rad)
     regs = list(regularizations) if regularizations else [config.embedding.regularization]
