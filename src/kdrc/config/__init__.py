@@ -41,6 +41,15 @@ Sections and keys (paths are relative to the TOML file)::
     combine = "product"                # product | sum
 
     [embedding]
+    noise = "kernel"                   # the transition model: "kernel" (the conditional
+                                       # mean embedding, the keys below) or "additive"
+                                       # (kdrc.AdditiveNoiseModel solved on a grid by
+                                       # kdrc.solve_additive; it reads only seed, cells
+                                       # = 3000 (grid cells per axis; default 3000 / 150
+                                       # / 40 by dimension, required for d >= 4) and
+                                       # max_spread_ratio = 2.0 (its residual check),
+                                       # refuses the other keys here and [kernel], and
+                                       # takes ambiguity.type "nominal" or "calibrated")
     regularization = "auto"            # or a number λ > 0
     convention = "unscaled"            # (K + λI); "paper" is (K + mλI)
     bandwidth = "auto"                 # the words of ConditionalMeanEmbedding(bandwidth=...)

@@ -377,11 +377,15 @@ class EmbeddingConfig(Section):
     ``noise = "kernel"`` (the default): the conditional mean embedding (defaults: the
     library's; ``bandwidth``: ``"fixed"`` when ``[kernel]`` gives a state kernel).
     ``noise = "additive"``: the additive-noise model ``x⁺ = f(x, a) + w``
-    (:class:`~kdrc.embedding.additive.AdditiveNoiseModel`, solved on a grid by
-    :func:`~kdrc.control.additive.solve_additive`); it reads ``seed`` (its Nyström
-    subsample), ``cells`` (of the grid, per axis; default the solver's by dimension)
-    and ``max_spread_ratio`` (its residual check; default the model's), and refuses the
-    embedding's own keys (:data:`KERNEL_ONLY_KEYS`).
+    (``kdrc.AdditiveNoiseModel``, solved on a grid over the safe box by
+    ``kdrc.solve_additive``; a cost problem's grid is the box of the data's states).
+    It reads ``seed`` (its Nyström subsample), ``cells`` (grid cells per axis, one
+    count or one per axis; default 3000 in 1-D, 150 in 2-D, 40 in 3-D, required for
+    d >= 4) and ``max_spread_ratio`` (> 1, its residual check; default 2.0), and
+    refuses the embedding's own keys (``regularization``, ``convention``,
+    ``bandwidth``, ``normalize``, ``selection_subsample``, ``approximation``,
+    ``factorization``), a ``[kernel]`` table, and ambiguity types other than
+    ``nominal`` and ``calibrated``; ``cells`` and ``max_spread_ratio`` need it.
     """
 
     noise: Literal["kernel", "additive"] = "kernel"

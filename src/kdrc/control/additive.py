@@ -39,6 +39,11 @@ import numpy as np
 
 from kdrc.ambiguity.calibrated import Calibrated, _thresholds
 from kdrc.ambiguity.nominal import Nominal
+from kdrc.control.additive_store import (
+    additive_results_equal,
+    read_additive_result,
+    save_additive_result,
+)
 from kdrc.core.errors import InputError, KdrcSupportWarning
 from kdrc.core.problems import Box, CostProblem, Problem
 from kdrc.core.provenance import run_metadata
@@ -55,6 +60,7 @@ __all__ = [
     "AdditiveResult",
     "check_independence",
     "cumulative_rows",
+    "load_additive_result",
     "robust_expectation",
     "solve_additive",
 ]
@@ -132,8 +138,6 @@ class AdditiveResult:
     def save(self, directory, *, force: bool = False, **kwargs):
         """Write this result to ``directory`` atomically (see
         :func:`kdrc.control.additive_store.save_additive_result`)."""
-        from kdrc.control.additive_store import save_additive_result
-
         return save_additive_result(self, directory, force=force, **kwargs)
 
     def plot(self, ax=None, **kwargs):
@@ -159,8 +163,6 @@ class AdditiveResult:
         return export_policy(self, path, grid, rule, radius=radius, force=force)
 
     def __eq__(self, other: object) -> bool:
-        from kdrc.control.additive_store import additive_results_equal
-
         return isinstance(other, AdditiveResult) and additive_results_equal(self, other)
 
     __hash__ = None  # type: ignore[assignment]
@@ -186,6 +188,20 @@ class AdditiveResult:
             f"AdditiveResult({type(self.problem).__name__}, horizon {self.horizon}, grid "
             f"{'×'.join(map(str, shape))}, {self.points.shape[0]} output points)"
         )
+
+
+def load_additive_result(directory) -> AdditiveResult:
+    """Load an additive result saved by :meth:`AdditiveResult.save` (what
+    :func:`kdrc.load_result` calls for such a folder); it compares equal to the saved one.
+
+    Raises
+    ------
+    ResultError
+        The folder is missing, incomplete, damaged, of another format or kind, or the
+        model fitted again differs from the saved one
+        (:func:`kdrc.control.additive_store.read_additive_result`).
+    """
+    return AdditiveResult(**read_additive_result(directory))
 
 
 def _grid_box(problem: Problem, d: int, lower, upper) -> tuple[np.ndarray, np.ndarray]:

@@ -42,7 +42,6 @@ from kdrc.config import (
     parse_config,
     resolve_config,
 )
-from kdrc.control.additive import AdditiveResult
 from kdrc.control.store import (
     FORMAT,
     FORMAT_VERSION,
@@ -67,6 +66,9 @@ from kdrc.reference.grid_nd import GridDPNDResult
 
 __all__ = ["KIND", "additive_results_equal", "read_additive_result", "save_additive_result"]
 
+# (AdditiveResult is not imported: kdrc.control.additive imports this module, and
+# read_additive_result returns the fields it is built from, as read_result does.)
+
 #: The ``kind`` of an additive result in its manifest and spec.
 KIND = "additive"
 #: Relative tolerance of the refitted model's residuals against the saved ones.
@@ -89,7 +91,7 @@ def _grid_arrays(grid: GridDPResult | GridDPNDResult) -> dict[str, np.ndarray]:
 
 
 def save_additive_result(
-    result: AdditiveResult,
+    result,
     directory: str | os.PathLike,
     *,
     force: bool = False,
@@ -126,7 +128,7 @@ def save_additive_result(
         the model cannot be described in a problem file (custom costs, a model parameter
         that a problem file does not set).
     """
-    if not isinstance(result, AdditiveResult):
+    if not (hasattr(result, "model") and hasattr(result, "grid")):
         raise ResultError(f"save_additive_result takes an AdditiveResult, got {type(result)}")
     t0 = time.perf_counter()
     resolved = resolve_config(config, result) if config is not None else config_from_result(result)
@@ -229,8 +231,9 @@ def _params(saved: Mapping[str, Any]) -> dict[str, Any]:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
 
 
-def read_additive_result(directory: str | os.PathLike) -> AdditiveResult:
-    """Load an additive result saved by :func:`save_additive_result`.
+def read_additive_result(directory: str | os.PathLike) -> dict[str, Any]:
+    """The fields of an additive result saved by :func:`save_additive_result`
+    (``AdditiveResult(**fields)``; :func:`kdrc.load_result` builds it).
 
     The values, policy and grid come from ``result.npz`` as saved; the model is fitted
     again on the saved transitions with the saved parameters and checked against the
@@ -314,19 +317,19 @@ def read_additive_result(directory: str | os.PathLike) -> AdditiveResult:
         metadata = json.loads((d / "metadata.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         metadata = {}
-    return AdditiveResult(
-        problem,
-        model,
-        grid,
-        arrays["points"],
-        arrays["values"],
-        arrays["policy_index"],
-        metadata,
-        ambiguity,
+    return dict(
+        problem=problem,
+        model=model,
+        grid=grid,
+        points=arrays["points"],
+        values=arrays["values"],
+        policy_index=arrays["policy_index"],
+        metadata=metadata,
+        ambiguity=ambiguity,
     )
 
 
-def additive_results_equal(a: AdditiveResult, b: AdditiveResult) -> bool:
+def additive_results_equal(a, b) -> bool:
     """Whether two additive results describe the same solved problem: the output and grid
     arrays identical, the transitions and their names identical, the problem and the
     ambiguity set the same specifications, the models' parameters equal and their

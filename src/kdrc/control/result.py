@@ -302,7 +302,7 @@ def load_result(directory):
 
     See :func:`kdrc.control.store.read_result` for what is checked and rebuilt; a folder
     of an additive-noise result (``noise = "additive"``) is read by
-    :func:`kdrc.control.additive_store.read_additive_result` and gives an
+    :func:`kdrc.control.additive.load_additive_result` and gives an
     :class:`~kdrc.control.additive.AdditiveResult`.
 
     Raises
@@ -310,8 +310,9 @@ def load_result(directory):
     ResultError
         The folder is missing, incomplete, damaged or of another format.
     """
-    from kdrc.control.additive_store import KIND, read_additive_result
+    from kdrc.control.additive import load_additive_result
+    from kdrc.control.additive_store import KIND
 
     if read_manifest(directory, check_hashes=False).get("kind") == KIND:
-        return read_additive_result(directory)
+        return load_additive_result(directory)
     return DPResult(**read_result(directory))
