@@ -181,6 +181,7 @@ def test_the_resolved_problem_file_solves_to_the_same_result(work, solved, tmp_p
         "max_spread_ratio": 2.0,
     }
     assert meta["kind"] == "additive" and meta["solver"] == "additive-grid"
+    assert meta["fit_seconds"] >= 0 and meta["solve_seconds"] >= 0
 
 
 def test_state_dependent_noise_is_one_line_naming_the_check(work, tmp_path):
@@ -191,6 +192,73 @@ def test_state_dependent_noise_is_one_line_naming_the_check(work, tmp_path):
     with pytest.raises(ResidualCheckError, match=r"hetero\.toml: fitting") as e:  # the API
         solve_config(work / "hetero.toml")
     assert e.value.check == "spread"
+
+
+PROBLEM_2D = """\
+[data]
+path = "{data}"
+state = ["x", "y"]
+action = ["a"]
+
+[embedding]
+noise = "additive"
+cells = 20
+
+[problem]
+type = "safety"
+horizon = 3
+actions = [[-1.0], [1.0]]
+safe_set = {{ lower = [-1.0, -1.0], upper = [1.0, 1.0] }}
+"""
+
+
+def _data_2d(path, cov) -> None:
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (1500, 2))
+    A = rng.choice([-1.0, 1.0], size=(1500, 1))
+    W = rng.multivariate_normal([0, 0], cov, size=1500)
+    tr = kdrc.Transitions(X, A, 0.9 * X + 0.1 * A + W, ("x", "y"), ("a",))
+    write_transitions_csv(tr, path)
+
+
+def test_2d_correlated_noise_is_one_line_naming_the_check(tmp_path):
+    """The grid DP in 2-D integrates the noise as a product of its coordinates' laws:
+    correlated residuals are refused before any progress is shown ('independence');
+    independent ones solve, equal to the direct call."""
+    _data_2d(tmp_path / "corr.csv", [[0.01, 0.008], [0.008, 0.01]])
+    p = tmp_path / "corr.toml"
+    p.write_text(PROBLEM_2D.format(data="corr.csv"))
+    assert_fails(
+        run("solve", p, "--out", tmp_path / "o"), "corr.toml", "residual check 'independence'"
+    )
+    _data_2d(tmp_path / "ind.csv", [[0.01, 0.0], [0.0, 0.01]])
+    p = tmp_path / "ind.toml"
+    p.write_text(PROBLEM_2D.format(data="ind.csv"))
+    res = run("solve", p, "--out", tmp_path / "ok", "-q")
+    assert res.exit_code == 0, res.output
+    cfg = load_config(p)
+    tr, problem = cfg.load_data(), cfg.build_problem()
+    model = AdditiveNoiseModel().fit(tr, actions=problem.action_array)
+    direct = solve_additive(problem, model, points=cfg.grid(), cells=20)
+    assert kdrc.load_result(tmp_path / "ok") == direct
+
+
+def test_too_few_transitions_for_an_action_names_it(work, tmp_path):
+    tr = _tcl_data(400, 5)
+    A = tr.actions.copy()
+    A[A[:, 0] == 1.0] = 0.0
+    A[:12] = 1.0
+    write_transitions_csv(
+        kdrc.Transitions(tr.states, A, tr.next_states, ("temp",), ("on",)), tmp_path / "few.csv"
+    )
+    p = tmp_path / "few.toml"
+    p.write_text(PROBLEM.format(data="few.csv", cells=CELLS))
+    assert_fails(
+        run("solve", p, "--out", tmp_path / "o"),
+        "few.toml: fitting the additive-noise model",
+        "action [1.0] was taken in 12 transitions",
+        "at least 30",
+    )
 
 
 def test_overwriting_is_refused_as_for_a_dp_result(work, solved):

@@ -134,7 +134,9 @@ def solve(
         tr = cfg.load_data()  # every input is checked before any progress is shown
         cfg.grid()  # the output points (a points file is read and checked here)
         # the additive model's fit is quick and holds its residual checks: before any output
+        t_fit = time.perf_counter()
         model = fit_additive(cfg, tr) if cfg.embedding.additive else None
+        t_fit = time.perf_counter() - t_fit
         with _Reporter(quiet) as rep:
             rep.info(
                 f"{cfg.data.path}: {tr.m} transitions, state {list(tr.state_names)}, "
@@ -147,7 +149,9 @@ def solve(
                     **_invocation(ctx),
                     "problem_file": str(problem.resolve()),
                     "problem_file_sha256": file_sha256(problem),
-                    "fit_seconds": times.get("fit_seconds"),
+                    "fit_seconds": round(t_fit, 3)
+                    if model is not None
+                    else times.get("fit_seconds"),
                     "solve_seconds": times.get("solve_seconds"),
                     "run_seconds": round(time.perf_counter() - t0, 3),
                 }
