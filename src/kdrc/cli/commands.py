@@ -123,10 +123,9 @@ def solve(
     reads it back.
     """
     from kdrc.config import load_config
-    from kdrc.control.store import save_result
     from kdrc.io.folders import check_output_dir
     from kdrc.io.tables import file_sha256
-    from kdrc.pipeline import solve_config
+    from kdrc.pipeline import fit_additive, solve_config
 
     t0 = time.perf_counter()
     with _errors():
@@ -134,30 +133,48 @@ def solve(
         check_output_dir(out, force)
         tr = cfg.load_data()  # every input is checked before any progress is shown
         cfg.grid()  # the output points (a points file is read and checked here)
+        # the additive model's fit is quick and holds its residual checks: before any output
+        t_fit = time.perf_counter()
+        model = fit_additive(cfg, tr) if cfg.embedding.additive else None
+        t_fit = time.perf_counter() - t_fit
         with _Reporter(quiet) as rep:
             rep.info(
                 f"{cfg.data.path}: {tr.m} transitions, state {list(tr.state_names)}, "
                 f"action {list(tr.action_names)}"
             )
             cb, times = rep.solver("")
-            result = solve_config(cfg, transitions=tr, progress=cb, writes=True)
+            result = solve_config(cfg, transitions=tr, progress=cb, writes=True, model=model)
             with rep.step("writing the result"):
                 meta = {
                     **_invocation(ctx),
                     "problem_file": str(problem.resolve()),
                     "problem_file_sha256": file_sha256(problem),
-                    "fit_seconds": times.get("fit_seconds"),
+                    "fit_seconds": round(t_fit, 3)
+                    if model is not None
+                    else times.get("fit_seconds"),
                     "solve_seconds": times.get("solve_seconds"),
                     "run_seconds": round(time.perf_counter() - t0, 3),
                 }
-                path = save_result(result, out, force=force, config=cfg, metadata=meta)
+                path = result.save(out, force=force, config=cfg, metadata=meta)
         if not quiet:
-            cme = result.cme
             _print_table(_summary_table(result, f"{problem.name}: values at stage 0"))
-            _print_err(
-                f"kernel {cme.kernel_}, λ = {cme.regularization_:.6g} ({cme.convention}); "
-                f"wrote {path}"
-            )
+            _print_err(f"{_model_words(result)}; wrote {path}")
+
+
+def _model_words(result) -> str:
+    """The fitted transition model in words, for the line under the summary table."""
+    model = getattr(result, "model", None)
+    if model is None:
+        cme = result.cme
+        return f"kernel {cme.kernel_}, λ = {cme.regularization_:.6g} ({cme.convention})"
+    cells = "×".join(str(c) for c in result.metadata["grid"]["cells"])
+    sd = ", ".join(f"{x:.4g}" for x in model.residuals_.std(axis=0))
+    cert = result.metadata.get("certificate")
+    how = "nominal" if cert is None else f"calibrated (construction (c), {cert['confidence']:g})"
+    return (
+        f"additive-noise model: {model.residuals_.shape[0]} pooled residuals (sd {sd}), "
+        f"grid of {cells} cells, {how}"
+    )
 
 
 # -------------------------------------------------------------------- validate
@@ -271,11 +288,12 @@ def validate(
             _make_system(builtin, noise_sd, noise_uniform)  # an impossible option: say so first
         read_manifest(directory)
         result = load_result(directory)  # no progress yet: an error below is one line
+        tr = result.transitions if hasattr(result, "model") else result.cme.transitions_
         if simulator:
-            sys_, name = user_system(system, result.cme.transitions_), system
+            sys_, name = user_system(system, tr), system
             noise = "the simulator's own"
         else:
-            name = _system_of_result(builtin, result.cme.transitions_)
+            name = _system_of_result(builtin, tr)
             sys_, _, noise = _make_system(name, noise_sd, noise_uniform)
         plan = plan_validation(
             result,

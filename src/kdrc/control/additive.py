@@ -39,11 +39,16 @@ import numpy as np
 
 from kdrc.ambiguity.calibrated import Calibrated, _thresholds
 from kdrc.ambiguity.nominal import Nominal
+from kdrc.control.additive_store import (
+    additive_results_equal,
+    read_additive_result,
+    save_additive_result,
+)
 from kdrc.core.errors import InputError, KdrcSupportWarning
 from kdrc.core.problems import Box, CostProblem, Problem
 from kdrc.core.provenance import run_metadata
 from kdrc.core.validation import as_matrix, check_is_fitted
-from kdrc.embedding.additive import AdditiveNoiseModel, ResidualCheckError
+from kdrc.embedding.additive import DEFAULT_GRID_CELLS, AdditiveNoiseModel, ResidualCheckError
 from kdrc.reference.grid import GridDPResult, grid_dp
 from kdrc.reference.grid_nd import GridDPNDResult, grid_dp_nd
 from kdrc.solvers.band import band_lower, cp_table, monotone_cdf
@@ -53,7 +58,9 @@ __all__ = [
     "DEFAULT_CELLS",
     "MAX_CORRELATION",
     "AdditiveResult",
+    "check_independence",
     "cumulative_rows",
+    "load_additive_result",
     "robust_expectation",
     "solve_additive",
 ]
@@ -68,7 +75,7 @@ CONSTRUCTION = (
 )
 
 #: Default cells per axis of the grid, by state dimension (d >= 4: give ``cells``).
-DEFAULT_CELLS = {1: 3000, 2: 150, 3: 40}
+DEFAULT_CELLS = DEFAULT_GRID_CELLS
 
 #: Beyond this fraction of an action's data range (per coordinate), a grid box that
 #: reaches past the states where the action was taken gets a KdrcSupportWarning.
@@ -95,6 +102,11 @@ class AdditiveResult:
         (the layout of :class:`~kdrc.control.result.DPResult`, one "radius").
     metadata : dict
         The model's selection and residual checks, the grid, the package versions.
+    ambiguity : Nominal or Calibrated
+        The set that was solved for.
+
+    ``save`` writes the result folder of :mod:`kdrc.control.additive_store` (the layout of
+    a :class:`~kdrc.control.result.DPResult`'s); :func:`kdrc.load_result` reads it back.
     """
 
     problem: Problem
@@ -104,12 +116,56 @@ class AdditiveResult:
     values: np.ndarray
     policy_index: np.ndarray
     metadata: dict = field(default_factory=dict)
+    ambiguity: Nominal | Calibrated = field(default_factory=Nominal)
 
     radii: tuple[float, ...] = (0.0,)
 
     @property
     def horizon(self) -> int:
         return self.problem.horizon
+
+    @property
+    def transitions(self):
+        """The transitions the model was fitted to."""
+        return self.model.transitions_
+
+    def _radius_index(self, radius: float | None, index: int | None) -> int:
+        """0, the one "radius" (for the figures of :mod:`kdrc.io.plots`)."""
+        if index not in (None, 0) or (radius is not None and radius != 0.0):
+            raise InputError("an additive result has one value function (radius 0)")
+        return 0
+
+    def save(self, directory, *, force: bool = False, **kwargs):
+        """Write this result to ``directory`` atomically (see
+        :func:`kdrc.control.additive_store.save_additive_result`)."""
+        return save_additive_result(self, directory, force=force, **kwargs)
+
+    def plot(self, ax=None, **kwargs):
+        """Value function at the output points (see :func:`kdrc.io.plots.plot_values`)."""
+        from kdrc.io.plots import plot_values
+
+        return plot_values(self, ax=ax, **kwargs)
+
+    def plot_policy(self, ax=None, **kwargs):
+        """Policy at the output points over stages (see :func:`kdrc.io.plots.plot_policy`)."""
+        from kdrc.io.plots import plot_policy
+
+        return plot_policy(self, ax=ax, **kwargs)
+
+    def export_policy(
+        self, path, grid=None, rule: str | None = None, *, radius=None, force: bool = False
+    ):
+        """Write the policy as a standalone policy file (see
+        :meth:`kdrc.control.result.DPResult.export_policy`): on the output grid, or on
+        ``grid``, the grid DP's policy of each point's cell; default rule nearest."""
+        from kdrc.control.export import export_policy
+
+        return export_policy(self, path, grid, rule, radius=radius, force=force)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, AdditiveResult) and additive_results_equal(self, other)
+
+    __hash__ = None  # type: ignore[assignment]
 
     def value(self, states, stage: int = 0) -> np.ndarray:
         """Value at ``states`` and ``stage`` (linear interpolation of the grid's
@@ -132,6 +188,20 @@ class AdditiveResult:
             f"AdditiveResult({type(self.problem).__name__}, horizon {self.horizon}, grid "
             f"{'×'.join(map(str, shape))}, {self.points.shape[0]} output points)"
         )
+
+
+def load_additive_result(directory) -> AdditiveResult:
+    """Load an additive result saved by :meth:`AdditiveResult.save` (what
+    :func:`kdrc.load_result` calls for such a folder); it compares equal to the saved one.
+
+    Raises
+    ------
+    ResultError
+        The folder is missing, incomplete, damaged, of another format or kind, or the
+        model fitted again differs from the saved one
+        (:func:`kdrc.control.additive_store.read_additive_result`).
+    """
+    return AdditiveResult(**read_additive_result(directory))
 
 
 def _grid_box(problem: Problem, d: int, lower, upper) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +260,10 @@ def _check_extrapolation(model: AdditiveNoiseModel, actions, lo, hi) -> list[dic
     return found
 
 
-def _check_independence(model: AdditiveNoiseModel) -> None:
+def check_independence(model: AdditiveNoiseModel) -> None:
+    """Refuse (:class:`ResidualCheckError` ``"independence"``) a fitted model whose residual
+    coordinates are rank-correlated beyond :data:`MAX_CORRELATION`: the grid DP in d >= 2
+    integrates the noise as a product of its coordinates' laws (a no-op in 1-D)."""
     corr = np.asarray(model.residual_checks_["rank_correlation"])
     off = np.abs(corr - np.eye(corr.shape[0]))
     i, j = np.unravel_index(int(np.argmax(off)), off.shape)
@@ -406,7 +479,7 @@ def solve_additive(
         )
         shape: tuple[int, ...] = (n_cells,)
     else:
-        _check_independence(model)
+        check_independence(model)
         grid = grid_dp_nd(model, problem, lo, hi, cells)
         shape = tuple(int(c) for c in grid.shape)
     P = np.zeros((0, d)) if points is None else as_matrix(points, "points", d)
@@ -427,4 +500,4 @@ def solve_additive(
         "extrapolated": extrapolated,
         "model": model.summary(),
     }
-    return AdditiveResult(problem, model, grid, P, values, policy_index, metadata)
+    return AdditiveResult(problem, model, grid, P, values, policy_index, metadata, ambiguity)
