@@ -405,3 +405,23 @@ def test_1d_plots_of_many_points_draw_an_even_sample_with_both_ends(safety):
     plot_policy(many, ax=ax)
     (mesh,) = [c for c in ax.collections if isinstance(c, QuadMesh)]
     assert mesh.get_array().size == (N1 - 1) * len(x)
+
+
+def test_sets_without_radii_are_labelled_by_the_set_not_by_a_radius(cme):
+    # nominal and calibrated solve one "radius" 0: the legend and the policy's title name
+    # the set (a certificate at confidence 0.95 is not "ε = 0"); sets with radii keep ε
+    from kdrc import Calibrated, Nominal
+
+    prob = SafetyProblem(horizon=3, actions=ACTIONS, safe_set=SAFE)
+    for amb, want in (
+        (Nominal(), "nominal"),
+        (Calibrated(confidence=0.9), "calibrated, confidence 0.9"),
+        (MMDBall((0.02,)), "ε = 0.02"),
+    ):
+        res = solve(prob, cme, amb, points=POINTS)
+        _, ax = new_figure()
+        plot_values(res, ax=ax)
+        assert [line.get_label() for line in ax.lines] == [want]
+        _, ax = new_figure()
+        plot_policy(res, ax=ax)
+        assert ax.get_title() == f"policy ({want})"

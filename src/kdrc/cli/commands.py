@@ -98,14 +98,16 @@ def simulate(
 def _summary_table(result, title: str) -> Any:
     from rich.table import Table
 
+    from kdrc.io.plots import set_label
+
     t = Table(title=title)
-    t.add_column("ε", justify="right")
+    t.add_column("set")
     t.add_column("min v₀", justify="right")
     t.add_column("mean v₀", justify="right")
     t.add_column("max v₀", justify="right")
     for i, r in enumerate(result.radii):
         v = result.values[i, 0]
-        t.add_row(f"{r:g}", f"{v.min():.4f}", f"{v.mean():.4f}", f"{v.max():.4f}")
+        t.add_row(set_label(result, r), f"{v.min():.4f}", f"{v.mean():.4f}", f"{v.max():.4f}")
     return t
 
 

@@ -25,6 +25,7 @@ __all__ = [
     "plot_values",
     "save_figure",
     "save_result_figures",
+    "set_label",
 ]
 
 _SAFE = {"color": "tab:green", "alpha": 0.12}
@@ -137,6 +138,18 @@ def _outline(ax, problem, points) -> None:
                 ax.plot(x, [y[k], y[k]], color=colors[name], lw=2)
 
 
+def set_label(result, radius: float) -> str:
+    """A result's series label: ``ε = r`` for a set with radii; the set itself for one
+    without (``nominal``; ``calibrated, confidence 0.95``), whose single radius is 0."""
+    amb = getattr(result, "ambiguity", None)
+    name = getattr(amb, "name", None)
+    if name == "calibrated":
+        return f"calibrated, confidence {amb.confidence:g}"
+    if name == "nominal":
+        return "nominal"
+    return f"ε = {radius:g}"
+
+
 def _value_label(problem) -> str:
     kind = getattr(problem, "kind", "safety")
     return {"safety": "safety probability", "reach-avoid": "reach-avoid probability"}.get(
@@ -215,7 +228,8 @@ def plot_values(
         x = P[:, 0]
         order = _sorted_sample(x)
         for i, r in enumerate(result.radii):
-            ax.plot(x[order], result.values[i, stage][order], marker="o", ms=3, label=f"ε = {r:g}")
+            label = set_label(result, r)
+            ax.plot(x[order], result.values[i, stage][order], marker="o", ms=3, label=label)
         ax.set_xlabel(tr.state_names[0])
         ax.set_ylabel(_value_label(result.problem))
         if legend:
@@ -233,7 +247,7 @@ def plot_values(
             _outline(ax, result.problem, P)
         ax.set_xlabel(tr.state_names[0])
         ax.set_ylabel(tr.state_names[1])
-        title = title or f"ε = {result.radii[i]:g}"
+        title = title or set_label(result, result.radii[i])
     ax.set_title(title if title is not None else f"value at stage {stage}")
     ax.grid(alpha=0.3)
     return ax
@@ -294,7 +308,7 @@ def plot_policy(result, ax=None, *, radius: float | None = None, stage: int = 0,
         Patch(color=c, label=lab) for c, lab in zip(colors, _action_labels(result), strict=True)
     ]
     ax.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.8)
-    ax.set_title(title if title is not None else f"policy (ε = {result.radii[i]:g})")
+    ax.set_title(title if title is not None else f"policy ({set_label(result, result.radii[i])})")
     return ax
 
 
