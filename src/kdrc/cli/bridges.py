@@ -66,16 +66,19 @@ def user_system(spec: str, transitions) -> Any:
 # ----------------------------------------------------------------- validate --env
 
 
-def _env_table(rows: list[dict], title: str) -> Any:
+def _env_table(rows: list[dict], title: str, result=None) -> Any:
     from rich.table import Table
 
+    from kdrc.io.plots import set_label
+
     t = Table(title=title)
-    for col in ("ε", "mean return", "outcome", "95% CI", "mean v₀", "CI covers v₀"):
+    t.add_column("set")
+    for col in ("mean return", "outcome", "95% CI", "mean v₀", "CI covers v₀"):
         t.add_column(col, justify="right")
     for s in rows:
         has = s["estimate"] is not None
         t.add_row(
-            f"{s['radius']:g}",
+            set_label(result, s["radius"]),
             f"{s['mean_return']:.4g}",
             f"{s['estimate']:.4f}" if has else "",
             f"[{s['lower']:.4f}, {s['upper']:.4f}]" if has else "",
@@ -161,7 +164,7 @@ def validate_env(
             }
             atomic_write_text(directory / ENV_RESULT, json_text(meta))
         if not quiet:
-            _print_table(_env_table(rows, f"validation in {env_id}, {n_ep} episodes"))
+            _print_table(_env_table(rows, f"validation in {env_id}, {n_ep} episodes", result))
             _print_err(f"wrote {ENV_RESULT} in {directory}")
 
 

@@ -182,13 +182,15 @@ def _model_words(result) -> str:
 # -------------------------------------------------------------------- validate
 
 
-def _validation_table(report, title: str) -> Any:
+def _validation_table(report, title: str, result=None) -> Any:
     from rich.table import Table
+
+    from kdrc.io.plots import set_label
 
     t = Table(title=title)
     side = "≥" if not report.problem.maximize else "≤"
+    t.add_column("set")
     for col in (
-        "ε",
         "|v − MC|",
         "CI covers v",
         "|exact − MC|",
@@ -199,7 +201,7 @@ def _validation_table(report, title: str) -> Any:
     for s in report.summary():
         exact = s["exact_mc_error"] is not None
         t.add_row(
-            f"{s['radius']:g}",
+            set_label(result, s["radius"]),
             f"{s['mc_error']:.4f}",
             f"{s['coverage']:.0%}",
             f"{s['exact_mc_error']:.4f}" if exact else "",
@@ -328,7 +330,7 @@ def validate(
             save_figure(report.figure(), directory / "validation.png")
         if not quiet:
             title = f"validation on {name}, {report.rollouts} rollouts per point"
-            _print_table(_validation_table(report, title))
+            _print_table(_validation_table(report, title, result))
             _print_err(
                 f"noise {noise}; Monte Carlo {report.monte_carlo_seconds:.1f} s, exact "
                 f"{report.exact_seconds:.1f} s; wrote validation.csv, validation.json and "
