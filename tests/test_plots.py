@@ -415,7 +415,7 @@ def test_sets_without_radii_are_labelled_by_the_set_not_by_a_radius(cme):
     prob = SafetyProblem(horizon=3, actions=ACTIONS, safe_set=SAFE)
     for amb, want in (
         (Nominal(), "nominal"),
-        (Calibrated(confidence=0.9), "calibrated, confidence 0.9"),
+        (Calibrated(confidence=0.9), "calibrated (0.9)"),
         (MMDBall((0.02,)), "ε = 0.02"),
     ):
         res = solve(prob, cme, amb, points=POINTS)

@@ -140,11 +140,11 @@ def _outline(ax, problem, points) -> None:
 
 def set_label(result, radius: float) -> str:
     """A result's series label: ``ε = r`` for a set with radii; the set itself for one
-    without (``nominal``; ``calibrated, confidence 0.95``), whose single radius is 0."""
+    without (``nominal``; ``calibrated (0.95)``: its confidence), whose single radius is 0."""
     amb = getattr(result, "ambiguity", None)
     name = getattr(amb, "name", None)
     if name == "calibrated":
-        return f"calibrated, confidence {amb.confidence:g}"
+        return f"calibrated ({amb.confidence:g})"
     if name == "nominal":
         return "nominal"
     return f"ε = {radius:g}"
