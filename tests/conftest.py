@@ -83,3 +83,18 @@ def tcl_cme(tcl_data):
         return ConditionalMeanEmbedding(kernel, **options).fit(tcl_data(m, seed, sd))
 
     return fit
+
+
+def assert_fails(res, *fragments: str) -> str:
+    """A failed CLI run (typer's ``CliRunner`` result): a non-zero exit that is not the
+    internal-error code 70, exactly one line on stderr, ``kdrc: error: ...``, containing
+    every one of ``fragments``, and no traceback.  Returns that line."""
+    assert res.exit_code not in (0, 70), res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    err = res.stderr.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("kdrc: error:"), err
+    assert "Traceback" not in res.output
+    for f in fragments:
+        assert f in err, (f, err)
+    return err

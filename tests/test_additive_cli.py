@@ -15,6 +15,7 @@ from scipy import stats
 from typer.testing import CliRunner
 
 import kdrc
+from conftest import assert_fails
 from kdrc.cli.app import app
 from kdrc.config import load_config, parse_config
 from kdrc.control.additive import AdditiveResult, solve_additive
@@ -49,18 +50,6 @@ CALIBRATED = '\n[ambiguity]\ntype = "calibrated"\nconfidence = 0.95\n'
 
 def run(*args):
     return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_fails(res, *fragments: str) -> str:
-    """A failed run: non-zero exit, exactly one line on stderr naming what is wrong."""
-    assert res.exit_code not in (0, 70), res.output
-    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
-    err = res.stderr.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "Traceback" not in res.output
-    for f in fragments:
-        assert f in err, (f, err)
-    return err
 
 
 def _tcl_data(m: int, seed: int) -> kdrc.Transitions:

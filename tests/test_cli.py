@@ -15,6 +15,7 @@ import typer
 from typer.testing import CliRunner
 
 from cli_issue_problem_file import EXAMPLE
+from conftest import assert_fails
 from kdrc import InputError, load_result, read_transitions
 from kdrc.cli.app import app
 from kdrc.reference.systems import SYSTEMS
@@ -27,18 +28,6 @@ runner = CliRunner()
 
 def run(*args: str):
     return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_fails(res, *fragments: str) -> str:
-    """A failed run: non-zero exit, exactly one line on stderr naming what is wrong."""
-    assert res.exit_code != 0, res.output
-    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
-    err = res.stderr.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "Traceback" not in res.output
-    for f in fragments:
-        assert f in err, (f, err)
-    return err
 
 
 @pytest.fixture(scope="module")

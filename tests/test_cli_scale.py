@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from conftest import assert_fails
 from kdrc import Nystrom, load_result, read_transitions
 from kdrc.cli.app import app
 from kdrc.reference.systems import SYSTEMS
@@ -28,19 +29,6 @@ def run(*args):
 def ok(res):
     assert res.exit_code == 0, (res.output, res.exception)
     return res
-
-
-def assert_fails(res, *fragments: str) -> str:
-    """A failed run: non-zero exit, exactly one line on stderr naming what is wrong."""
-    assert res.exit_code != 0, res.output
-    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
-    err = res.stderr.strip()
-    assert len(err.splitlines()) == 1, err
-    assert err.startswith("kdrc: error:"), err
-    assert "Traceback" not in res.output
-    for f in fragments:
-        assert f in err, (f, err)
-    return err
 
 
 def read_csv(path) -> tuple[list[str], list[list[str]]]:

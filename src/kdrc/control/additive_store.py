@@ -21,7 +21,6 @@ the saved ones (to 1e-9 relative, a margin for another BLAS), or the folder is r
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import time
@@ -31,36 +30,25 @@ from typing import Any
 
 import numpy as np
 
-from kdrc._version import __version__
 from kdrc.ambiguity.calibrated import Calibrated
 from kdrc.ambiguity.nominal import Nominal
 from kdrc.config import (
     Config,
     config_from_result,
-    config_to_dict,
-    config_to_toml,
     parse_config,
     resolve_config,
 )
 from kdrc.control.store import (
     FORMAT,
-    FORMAT_VERSION,
     _check_version,
     _same,
     read_manifest,
-    values_csv_chunks,
+    write_result_folder,
 )
 from kdrc.core.errors import KdrcError, ResultError
-from kdrc.core.provenance import run_metadata
 from kdrc.core.transitions import Transitions
 from kdrc.embedding.additive import AdditiveNoiseModel
-from kdrc.io.folders import MANIFEST, Staging, json_text, jsonable
-from kdrc.io.tables import (
-    atomic_write_chunks,
-    atomic_write_text,
-    file_sha256,
-    write_transitions_csv,
-)
+from kdrc.io.folders import jsonable
 from kdrc.reference.grid import GridDPResult
 from kdrc.reference.grid_nd import GridDPNDResult
 
@@ -132,98 +120,31 @@ def save_additive_result(
         raise ResultError(f"save_additive_result takes an AdditiveResult, got {type(result)}")
     t0 = time.perf_counter()
     resolved = resolve_config(config, result) if config is not None else config_from_result(result)
-    tr: Transitions = result.transitions
-    model = result.model
-    staging = Staging(directory, force)
-    final = staging.final
-    with staging as tmp:
-        files: list[str] = []
-        data_path = resolved.data.path
-        if data_path is None:
-            write_transitions_csv(
-                tr, tmp / "transitions.csv", next_state_names=resolved.data.next_state
-            )
-            files.append("transitions.csv")
-            resolved = dataclasses.replace(
-                resolved, data=dataclasses.replace(resolved.data, path=tmp / "transitions.csv")
-            )
-        cfg_dict = config_to_dict(resolved, relative_to=tmp)
-
-        atomic_write_chunks(tmp / "values.csv", values_csv_chunks(result))
-        files.append("values.csv")
-
-        grid = result.grid
-        spec = {
-            "format": FORMAT,
-            "version": FORMAT_VERSION,
-            "kind": KIND,
-            "kdrc_version": __version__,
-            "config": cfg_dict,
-            "state_names": list(tr.state_names),
-            "action_names": list(tr.action_names),
-            "next_state_names": list(resolved.data.next_state),
-            "model": {"params": jsonable(model.get_params()), "actions": model.actions_.tolist()},
-            "grid": {
-                "kind": grid.kind,
-                "evaluated": bool(grid.evaluated),
-                "clamp": bool(getattr(grid, "clamp", False)),
-                "dim": int(tr.state_dim),
-            },
-        }
-        arrays = {
-            "values": result.values,
-            "policy_index": result.policy_index,
-            "points": result.points,
-            "radii": np.asarray(result.radii, dtype=float),
-            "states": tr.states,
-            "actions": tr.actions,
-            "next_states": tr.next_states,
-            "residuals": model.residuals_,
-            **_grid_arrays(grid),
-            "spec": np.asarray(json.dumps(jsonable(spec))),
-        }
-        try:
-            with open(tmp / "result.npz", "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-        except OSError as exc:
-            raise ResultError(f"{final}: cannot write result.npz: {exc.strerror}") from None
-        files.append("result.npz")
-
-        atomic_write_text(tmp / "problem.toml", config_to_toml(resolved, relative_to=tmp))
-        files.append("problem.toml")
-
-        if plots and result.points.size and result.points.shape[1] <= 2:
-            from kdrc.io.plots import save_result_figures
-
-            files.extend(save_result_figures(result, tmp))
-
-        meta = dict(result.metadata)
-        stamp = run_metadata()
-        saved = stamp.pop("created")  # "created" stays the solve's own time
-        meta.update(stamp, saved=saved, seed=int(model.seed), config=cfg_dict, kind=KIND)
-        if data_path is not None and Path(data_path).is_file():
-            meta.setdefault("data_file", str(data_path))
-            meta["data_sha256"] = file_sha256(data_path)
-        points_file = resolved.output.file
-        if points_file is not None and Path(points_file).is_file():
-            meta["points_file"] = str(points_file)
-            meta["points_sha256"] = file_sha256(points_file)
-        if metadata:
-            meta.update(metadata)
-        meta["save_seconds"] = round(time.perf_counter() - t0, 3)
-        atomic_write_text(tmp / "metadata.json", json_text(meta))
-        files.append("metadata.json")
-
-        manifest = {
-            "format": FORMAT,
-            "version": FORMAT_VERSION,
-            "kind": KIND,
-            "kdrc_version": __version__,
-            "created": meta["saved"],
-            "files": {f: file_sha256(tmp / f) for f in files},
-        }
-        atomic_write_text(tmp / MANIFEST, json_text(manifest))
-    return final
+    model, grid = result.model, result.grid
+    spec = {
+        "model": {"params": jsonable(model.get_params()), "actions": model.actions_.tolist()},
+        "grid": {
+            "kind": grid.kind,
+            "evaluated": bool(grid.evaluated),
+            "clamp": bool(getattr(grid, "clamp", False)),
+            "dim": int(result.transitions.state_dim),
+        },
+    }
+    arrays = {"residuals": model.residuals_, **_grid_arrays(grid)}
+    return write_result_folder(
+        result,
+        directory,
+        resolved,
+        result.transitions,
+        spec=spec,
+        arrays=arrays,
+        meta_last={"seed": int(model.seed)},
+        kind=KIND,
+        force=force,
+        metadata=metadata,
+        plots=plots,
+        started=t0,
+    )
 
 
 def _params(saved: Mapping[str, Any]) -> dict[str, Any]:

@@ -82,6 +82,7 @@ __all__ = [
     "save_result",
     "values_csv_chunks",
     "values_table",
+    "write_result_folder",
 ]
 
 FORMAT = "kdrc-result"
@@ -257,7 +258,68 @@ def save_result(
     """
     t0 = time.perf_counter()
     resolved = resolve_config(config, result) if config is not None else config_from_result(result)
-    tr: Transitions = result.cme.transitions_
+    state = result.cme.fitted_state(dense_factors=dense_factors)
+    spec = {
+        "embedding": _embedding_info(result.cme),
+        "embedding_state": {k: v for k, v in state.items() if not isinstance(v, np.ndarray)},
+    }
+    arrays = {
+        **{STATE_PREFIX + k: v for k, v in state.items() if isinstance(v, np.ndarray)},
+        "sample_values": result.sample_values,
+        **({"support_values": result.support_values} if result.support_values is not None else {}),
+        **(
+            {"tiebreak_values": result.tiebreak_values}
+            if result.tiebreak_values is not None
+            else {}
+        ),
+        **_typed_arrays(result),
+    }
+    return write_result_folder(
+        result,
+        directory,
+        resolved,
+        result.cme.transitions_,
+        spec=spec,
+        arrays=arrays,
+        meta_first=_typed_metadata(result),
+        meta_last={"seed": int(result.cme.seed), "embedding": _embedding_info(result.cme)},
+        force=force,
+        metadata=metadata,
+        plots=plots,
+        started=t0,
+    )
+
+
+def write_result_folder(
+    result,
+    directory: str | os.PathLike,
+    resolved: Config,
+    tr: Transitions,
+    *,
+    spec: Mapping[str, Any],
+    arrays: Mapping[str, np.ndarray],
+    meta_first: Mapping[str, Any] | None = None,
+    meta_last: Mapping[str, Any] | None = None,
+    kind: str | None = None,
+    force: bool = False,
+    metadata: Mapping[str, Any] | None = None,
+    plots: bool = True,
+    started: float | None = None,
+) -> Path:
+    """Write a result folder atomically: the layout every saved result shares.
+
+    ``transitions.csv`` (when ``resolved`` names no data file), ``values.csv``,
+    ``result.npz`` (the output arrays, ``arrays``, the transitions and a JSON ``spec``
+    with the format, the resolved config, the names and ``spec``), ``problem.toml``,
+    the figures (``plots``, 1-D and 2-D states), ``metadata.json`` (``meta_first``, the
+    result's metadata, the run stamp, ``meta_last``, the data and points files' hashes,
+    ``metadata``, the save time) and, last, ``manifest.json`` with every file's hash.
+    ``kind`` (None: a :class:`~kdrc.control.result.DPResult`) is recorded in the spec
+    and the manifest so that a reader knows which result it is.  Used by
+    :func:`save_result` and by :func:`kdrc.control.additive_store.save_additive_result`.
+    """
+    t0 = time.perf_counter() if started is None else started
+    tagged = {} if kind is None else {"kind": kind}
     staging = Staging(directory, force)
     final = staging.final
     with staging as tmp:
@@ -276,44 +338,31 @@ def save_result(
         atomic_write_chunks(tmp / "values.csv", values_csv_chunks(result))
         files.append("values.csv")
 
-        spec = {
+        full_spec = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
+            **tagged,
             "kdrc_version": __version__,
             "config": cfg_dict,
             "state_names": list(tr.state_names),
             "action_names": list(tr.action_names),
             "next_state_names": list(resolved.data.next_state),
-            "embedding": _embedding_info(result.cme),
+            **spec,
         }
-        state = result.cme.fitted_state(dense_factors=dense_factors)
-        spec["embedding_state"] = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
-        arrays = {
-            **{STATE_PREFIX + k: v for k, v in state.items() if isinstance(v, np.ndarray)},
+        full_arrays = {
             "values": result.values,
             "policy_index": result.policy_index,
             "points": result.points,
             "radii": np.asarray(result.radii, dtype=float),
-            "sample_values": result.sample_values,
-            **(
-                {"support_values": result.support_values}
-                if result.support_values is not None
-                else {}
-            ),
-            **(
-                {"tiebreak_values": result.tiebreak_values}
-                if result.tiebreak_values is not None
-                else {}
-            ),
+            **arrays,
             "states": tr.states,
             "actions": tr.actions,
             "next_states": tr.next_states,
-            **_typed_arrays(result),
-            "spec": np.asarray(json.dumps(jsonable(spec))),
+            "spec": np.asarray(json.dumps(jsonable(full_spec))),
         }
         try:
             with open(tmp / "result.npz", "wb") as fh:
-                np.savez_compressed(fh, **arrays)
+                np.savez_compressed(fh, **full_arrays)
         except OSError as exc:
             raise ResultError(f"{final}: cannot write result.npz: {exc.strerror}") from None
         files.append("result.npz")
@@ -326,16 +375,10 @@ def save_result(
 
             files.extend(save_result_figures(result, tmp))
 
-        meta = {**dict(result.metadata), **_typed_metadata(result)}
+        meta = {**dict(result.metadata), **dict(meta_first or {})}
         stamp = run_metadata()
         saved = stamp.pop("created")  # "created" stays the solve's own time
-        meta.update(
-            stamp,
-            saved=saved,
-            seed=int(result.cme.seed),
-            embedding=_embedding_info(result.cme),
-            config=cfg_dict,
-        )
+        meta.update(stamp, saved=saved, **dict(meta_last or {}), config=cfg_dict, **tagged)
         if data_path is not None and Path(data_path).is_file():
             meta.setdefault("data_file", str(data_path))
             meta["data_sha256"] = file_sha256(data_path)
@@ -352,6 +395,7 @@ def save_result(
         manifest = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
+            **tagged,
             "kdrc_version": __version__,
             "created": meta["saved"],
             "files": {f: file_sha256(tmp / f) for f in files},
