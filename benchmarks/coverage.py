@@ -101,7 +101,8 @@ def frontier(paths: list[str], out: str) -> None:
     """The trust–tightness frontier from the JSON rows of earlier runs: one point per
     (method, confidence), x the mean robust/true ratio, y the coverage; colour: the
     run's setting, marker: the method, the calibrated points labelled by confidence.
-    The right panel zooms on coverage near 1, where the robust sets sit."""
+    The right panel zooms on coverage near 1 and tightness above 0.6, where the useful
+    certificates sit (the looser ones and the MMD sets at 0 are on the left)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -154,12 +155,13 @@ def frontier(paths: list[str], out: str) -> None:
     for ax in axes:
         ax.axhline(0.95, color="grey", lw=0.6, ls="--")
         ax.set_xlabel("tightness: mean robust / true value of the returned policy")
-        ax.set_xlim(-0.02, 1.08)
+    axes[0].set_xlim(-0.02, 1.08)
     axes[0].set_ylim(-0.02, 1.04)
     axes[0].set_ylabel("coverage: share of (data set, x) with robust <= true + 0.005")
     axes[0].set_title("all methods")
+    axes[1].set_xlim(0.6, 1.0)  # where the useful certificates crowd (the rest: left)
     axes[1].set_ylim(0.94, 1.004)
-    axes[1].set_title("zoom: coverage >= 0.94 (labels: confidence)")
+    axes[1].set_title("zoom: coverage >= 0.94, tightness >= 0.6 (labels: confidence)")
     axes[0].legend(fontsize=7, loc="lower left", title="setting (colour)", title_fontsize=7)
     axes[1].legend(fontsize=7, loc="lower left", title="method (marker)", title_fontsize=7)
     fig.suptitle("Trust–tightness frontier, TCL, 18 stages")
