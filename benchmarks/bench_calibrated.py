@@ -8,10 +8,13 @@ normal path (:func:`_tcl_workload.tcl_workload`), its ``[ambiguity]`` replaced b
 (timed apart); each DP is run ``--repeats`` times, alternating, and the median is
 reported, in wall-clock seconds and in the process's CPU seconds (``time.process_time``:
 on a shared machine the wall clock also counts the time other jobs held the cores, so
-the CPU ratio is the steadier one; both are printed), after ``--warmup`` untimed
-rounds.  The warm-up matters on this project's machines: a process's first touch of
-memory it has not used before is slow there (about 7-10 ms per MB, against 0.3 ms
-once touched), so the first solves of a process run up to twice as long as later ones.
+the CPU ratio is the steadier one; both are printed, and the user-mode CPU seconds,
+which leave out the kernel's time), after ``--warmup`` untimed rounds.  The warm-up
+matters on this project's machines: a process's first touch of memory it has not used
+before is slow there (about 7-10 ms per MB, against 0.3 ms once touched), so the first
+solves of a process run up to twice as long as later ones; later solves still swing by
+up to a second when the kernel's page faults of their fresh arrays are slow (the user
+CPU seconds do not).
 What one CLI run pays is measured apart: each method's first solve in a fresh process
 (which also fills the calibrated set's Clopper–Pearson table,
 :class:`kdrc.solvers.band.CPTable`, about 0.5 s).
@@ -30,6 +33,7 @@ Run:  .venv/bin/python benchmarks/bench_calibrated.py [--samples 7000] [--thread
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import subprocess
 import sys
@@ -46,12 +50,18 @@ from kdrc.control.dp import solve
 
 
 def _timed(call, cpu: dict | None = None, name: str = ""):
-    """``call()`` timed (wall clock, and CPU into ``cpu[name]``), untraced."""
+    """``call()`` timed, untraced: wall clock; with ``cpu``, the process's CPU seconds
+    into ``cpu[name]`` and its user-mode CPU seconds into ``cpu[name + " user"]`` (the
+    CPU time less the kernel's, which on this project's VMs is mostly the page faults of
+    freshly mapped memory and swings by a second between identical solves)."""
     t0, c0 = time.perf_counter(), time.process_time()
+    u0 = resource.getrusage(resource.RUSAGE_SELF).ru_utime
     res = call()
     sec = time.perf_counter() - t0
     if cpu is not None:
         cpu.setdefault(name, []).append(time.process_time() - c0)
+        user = resource.getrusage(resource.RUSAGE_SELF).ru_utime - u0
+        cpu.setdefault(name + " user", []).append(user)
     return res, sec
 
 
@@ -165,12 +175,14 @@ def main() -> None:
         print(
             f"{name:>10}: median {med[name]:.2f} s over {args.repeats} "
             f"({', '.join(f'{t:.2f}' for t in times[name])}); CPU median {cmed[name]:.2f} s "
-            f"({', '.join(f'{t:.2f}' for t in cpu[name])}); peak {peaks[name] / 2**20:.0f} MiB"
+            f"({', '.join(f'{t:.2f}' for t in cpu[name])}); user CPU median "
+            f"{cmed[name + ' user']:.2f} s; peak {peaks[name] / 2**20:.0f} MiB"
         )
     for name in list(sets)[1:]:
         print(
             f"ratio {name} / nominal: {med[name] / med['nominal']:.2f} (wall), "
-            f"{cmed[name] / cmed['nominal']:.2f} (CPU); "
+            f"{cmed[name] / cmed['nominal']:.2f} (CPU), "
+            f"{cmed[name + ' user'] / cmed['nominal user']:.2f} (user CPU); "
             f"memory ratio {peaks[name] / peaks['nominal']:.2f}"
         )
     print(
@@ -182,9 +194,11 @@ def main() -> None:
         a, c = "additive nominal", "additive calibrated (c)"
         print(
             f"additive model: fit {add_fit:.2f} s; ratio (c) / additive nominal: "
-            f"{med[c] / med[a]:.2f} (wall), {cmed[c] / cmed[a]:.2f} (CPU); (c) / the "
+            f"{med[c] / med[a]:.2f} (wall), {cmed[c] / cmed[a]:.2f} (CPU), "
+            f"{cmed[c + ' user'] / cmed[a + ' user']:.2f} (user CPU); (c) / the "
             f"embedding's nominal DP: {med[c] / med['nominal']:.2f} (wall), "
-            f"{cmed[c] / cmed['nominal']:.2f} (CPU)"
+            f"{cmed[c] / cmed['nominal']:.2f} (CPU), "
+            f"{cmed[c + ' user'] / cmed['nominal user']:.2f} (user CPU)"
         )
 
 

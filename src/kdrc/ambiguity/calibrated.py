@@ -365,11 +365,12 @@ class _BoundCalibrated(Bound):
                     )
                     for j, (_, B) in enumerate(part):
                         if B.shape[0]:  # Kish's n_eff and Σ|β| of the stored weights
-                            w = B.astype(np.float64)
-                            s1, s2 = w.sum(axis=0), np.einsum("ij,ij->j", w, w)
+                            # (float64 sums of the float32 weights, without a float64 copy)
+                            s1 = B.sum(axis=0, dtype=np.float64)
+                            s2 = np.einsum("ij,ij->j", B, B, dtype=np.float64)
                             with np.errstate(divide="ignore", invalid="ignore"):
                                 ne[sl, j] = np.where(s2 > 0, s1 * s1 / np.where(s2 > 0, s2, 1), 0)
-                            slack[sl, j] = np.abs(w, out=w).sum(axis=0)
+                            slack[sl, j] = np.abs(B).sum(axis=0, dtype=np.float64)
                     blocks.append((sl, part))
                 u32 = float(np.finfo(dt).eps) / 2.0  # unit roundoff
                 eps = 0.0 if dt == np.float64 else 2.5 * (CHUNK + 2) * u32

@@ -141,7 +141,10 @@ class LowRankSolver:
     def solve(self, B: np.ndarray) -> np.ndarray:
         B = np.asarray(B, dtype=float)
         FtB = self.F.T @ B
-        return (B - self.F @ sla.cho_solve(self.inner, FtB, check_finite=False)) / self.lam
+        out = self.F @ sla.cho_solve(self.inner, FtB, check_finite=False)
+        np.subtract(B, out, out=out)  # (B − F X) / λ in place: one array, not three
+        out /= self.lam
+        return out
 
 
 @dataclass(frozen=True, eq=False)
