@@ -3,7 +3,7 @@ schema's keys and refusals, ``solve_config`` (equal to ``kdrc.solve_additive`` c
 directly on the same data and grid), ``kdrc solve`` nominal and calibrated, the saved
 folder read back (``kdrc.load_result``) equal to the solved result, and what the other
 commands do with it (``export`` writes its policy, ``validate`` checks it on the true
-system, ``sweep`` and ``validate --env`` refuse it in one line)."""
+system and ``validate --env`` in an environment, ``sweep`` refuses it in one line)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from scipy import stats
 from typer.testing import CliRunner
 
 import kdrc
-from conftest import assert_fails
+from conftest import assert_fails, optional
 from kdrc.cli.app import app
 from kdrc.config import load_config, parse_config
 from kdrc.control.additive import AdditiveResult, solve_additive
@@ -445,15 +445,40 @@ def test_validate_checks_the_policy_on_the_true_system(solved):
     assert json.loads((out / "validation.json").read_text())["system"] == "tcl"
 
 
-def test_sweep_and_env_validation_refuse_in_one_line(work, solved, tmp_path):
+def test_sweep_refuses_in_one_line(work, tmp_path):
     assert_fails(
         run("sweep", work / "nominal.toml", "--out", tmp_path / "sw"),
         "nominal.toml",
         "noise = 'additive'",
         "kdrc solve",
     )
-    assert_fails(
-        run("validate", solved["nominal"][0], "--env", "Pendulum-v1"),
-        "additive-noise model",
-        "--system",
+
+
+def test_env_validation_rolls_the_grid_policy_out(solved):
+    # `kdrc validate --env` takes an additive result like a DPResult: its grid policy
+    # rolled out in the environment (the TCL with the data's noise), the outcome against
+    # the result's own stage-0 value at the episodes' initial states; the certificate
+    # lies below the rolled-out safety probability's upper confidence limit
+    optional("gymnasium")
+    import gym_envs
+    from kdrc.gym import rollout
+
+    gym_envs.register()
+    d = solved["calibrated"][0]
+    res = run("validate", d, "--env", "kdrc-tests/TCL-v0", "--rollouts", 60)
+    assert res.exit_code == 0, res.output
+    assert "validation in kdrc-tests/TCL-v0, 60 episodes" in res.stdout
+    (row,) = json.loads((d / "validation-env.json").read_text())["radii"]
+    result = kdrc.load_result(d)
+    again = rollout(
+        "kdrc-tests/TCL-v0",
+        result.policy_fn(),
+        60,
+        0,
+        horizon=result.horizon,
+        problem=result.problem,
     )
+    assert row["estimate"] == again.estimate and row["decided"] == 60
+    assert row["computed"] == pytest.approx(float(result.value(again.initial_states, 0).mean()))
+    assert row["computed"] <= row["upper"]
+    assert_fails(run("validate", solved["nominal"][0], "--env", "Pendulum-v1"), "3-D observations")

@@ -117,13 +117,9 @@ def validate_env(
     with _errors():
         read_manifest(directory)
         result = load_result(directory)
-        if hasattr(result, "model"):
-            raise InputError(
-                f"{directory}: --env takes a result of the conditional mean embedding; this one "
-                "is of the additive-noise model (noise = 'additive'): validate it with --system"
-            )
         env = make_env(env_id)
-        tr = result.cme.transitions_
+        # a DPResult's transitions are its embedding's; an AdditiveResult's its model's
+        tr = result.transitions if hasattr(result, "model") else result.cme.transitions_
         d = int(np.prod(env.observation_space.shape or (0,)))
         if d != tr.state_dim:
             raise InputError(
@@ -146,7 +142,10 @@ def validate_env(
                     horizon=result.horizon,
                     problem=result.problem,
                 )
-                computed = float(result.value(ro.initial_states, 0)[:, i].mean())
+                # (n, R) for a DPResult, (n,) for an AdditiveResult (its one "radius")
+                v0 = np.asarray(result.value(ro.initial_states, 0))
+                v0 = v0.reshape(ro.initial_states.shape[0], -1)
+                computed = float(v0[:, i].mean())
                 s = ro.summary()
                 s.update(radius=r, computed=computed)
                 s["covers"] = (
