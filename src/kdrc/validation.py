@@ -79,10 +79,6 @@ def _additive(result) -> bool:
     return isinstance(result, AdditiveResult)
 
 
-def _transitions(result):
-    return result.transitions if _additive(result) else result.cme.transitions_
-
-
 def _block_rows(result) -> int:
     """States per block of a policy evaluation: :data:`POLICY_BLOCK_BYTES` of query Gram."""
     if _additive(result):
@@ -458,7 +454,7 @@ class ValidationPlan:
             advance()
         return Validation(
             problem=prob,
-            state_names=tuple(_transitions(result).state_names),
+            state_names=tuple(result.transitions.state_names),
             radii=tuple(result.radii),
             points=P,
             computed=result.values[:, 0],
@@ -510,7 +506,7 @@ def plan_validation(
     InputError
         Dimensions that do not match, no output points, a problem without a box safe set.
     """
-    tr = _transitions(result)
+    tr = result.transitions
     if tr.state_dim != system.state_dim or tr.action_dim != system.action_dim:
         raise InputError(
             f"{source}: the result has {tr.state_dim}-D states and {tr.action_dim}-D "

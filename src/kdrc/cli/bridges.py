@@ -118,8 +118,7 @@ def validate_env(
         read_manifest(directory)
         result = load_result(directory)
         env = make_env(env_id)
-        # a DPResult's transitions are its embedding's; an AdditiveResult's its model's
-        tr = result.transitions if hasattr(result, "model") else result.cme.transitions_
+        tr = result.transitions
         d = int(np.prod(env.observation_space.shape or (0,)))
         if d != tr.state_dim:
             raise InputError(
@@ -181,7 +180,7 @@ def _export_grid(result, points, lower, upper) -> Any:
         if lower or upper:
             raise InputError("--lower and --upper go with --points")
         return None
-    d = (result.transitions if hasattr(result, "model") else result.cme.transitions_).state_dim
+    d = result.transitions.state_dim
 
     def per_dim(values, option):
         v = _floats(values, option)

@@ -292,7 +292,7 @@ def validate(
             _make_system(builtin, noise_sd, noise_uniform)  # an impossible option: say so first
         read_manifest(directory)
         result = load_result(directory)  # no progress yet: an error below is one line
-        tr = result.transitions if hasattr(result, "model") else result.cme.transitions_
+        tr = result.transitions
         if simulator:
             sys_, name = user_system(system, tr), system
             noise = "the simulator's own"

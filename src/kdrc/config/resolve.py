@@ -265,7 +265,7 @@ def config_from_result(result, data: DataConfig | None = None) -> Config:
         The problem or ambiguity set cannot be written as a problem file
         (custom costs or sets).
     """
-    tr = result.model.transitions_ if _is_additive(result) else result.cme.transitions_
+    tr = result.transitions
     if data is None:
         data = DataConfig(
             path=None,

@@ -135,7 +135,6 @@ def save_additive_result(
         result,
         directory,
         resolved,
-        result.transitions,
         spec=spec,
         arrays=arrays,
         meta_last={"seed": int(model.seed)},

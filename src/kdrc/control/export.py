@@ -68,7 +68,7 @@ def export_policy(
     Path
     """
     r = result._radius_index(radius, None)
-    tr = result.transitions if _additive(result) else result.cme.transitions_
+    tr = result.transitions
     d = tr.state_dim
     rule = default_rule(result) if rule is None else rule
     N = result.horizon

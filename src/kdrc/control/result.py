@@ -65,6 +65,13 @@ class DPResult:
     def horizon(self) -> int:
         return self.problem.horizon
 
+    @property
+    def transitions(self):
+        """The transitions the embedding was fitted to (as
+        :attr:`AdditiveResult.transitions <kdrc.control.additive.AdditiveResult.transitions>`
+        are its model's)."""
+        return self.cme.transitions_
+
     def _radius_index(self, radius: float | None, index: int | None) -> int:
         if index is not None:
             if not 0 <= index < len(self.radii):

@@ -110,15 +110,9 @@ OWN_FILES = (
 # ------------------------------------------------------------------ writing
 
 
-def _transitions(result) -> Transitions:
-    """The transitions of a result: a DPResult's embedding's, an AdditiveResult's model's."""
-    tr = getattr(result, "transitions", None)
-    return tr if tr is not None else result.cme.transitions_
-
-
 def values_table(result) -> tuple[list[str], list[list]]:
     """Header and rows of ``values.csv`` (see the module docstring)."""
-    tr = _transitions(result)
+    tr = result.transitions
     acts = result.problem.action_array
     header = ["radius", "stage", *tr.state_names, "value", *tr.action_names]
     rows = []
@@ -161,7 +155,7 @@ def values_csv_chunks(result) -> Iterator[str]:
     ten times faster, in the memory of one piece and the points' cells (a horizon of
     10⁵ writes 10⁷ rows).
     """
-    tr = _transitions(result)
+    tr = result.transitions
     acts = np.asarray(result.problem.action_array)
     header = ["radius", "stage", *tr.state_names, "value", *tr.action_names]
     yield table_csv(header, [])
@@ -259,8 +253,9 @@ def save_result(
     t0 = time.perf_counter()
     resolved = resolve_config(config, result) if config is not None else config_from_result(result)
     state = result.cme.fitted_state(dense_factors=dense_factors)
+    info = _embedding_info(result.cme)
     spec = {
-        "embedding": _embedding_info(result.cme),
+        "embedding": info,
         "embedding_state": {k: v for k, v in state.items() if not isinstance(v, np.ndarray)},
     }
     arrays = {
@@ -278,11 +273,10 @@ def save_result(
         result,
         directory,
         resolved,
-        result.cme.transitions_,
         spec=spec,
         arrays=arrays,
         meta_first=_typed_metadata(result),
-        meta_last={"seed": int(result.cme.seed), "embedding": _embedding_info(result.cme)},
+        meta_last={"seed": int(result.cme.seed), "embedding": info},
         force=force,
         metadata=metadata,
         plots=plots,
@@ -294,7 +288,6 @@ def write_result_folder(
     result,
     directory: str | os.PathLike,
     resolved: Config,
-    tr: Transitions,
     *,
     spec: Mapping[str, Any],
     arrays: Mapping[str, np.ndarray],
@@ -308,7 +301,8 @@ def write_result_folder(
 ) -> Path:
     """Write a result folder atomically: the layout every saved result shares.
 
-    ``transitions.csv`` (when ``resolved`` names no data file), ``values.csv``,
+    ``transitions.csv`` (the result's ``transitions``, when ``resolved`` names no data
+    file), ``values.csv``,
     ``result.npz`` (the output arrays, ``arrays``, the transitions and a JSON ``spec``
     with the format, the resolved config, the names and ``spec``), ``problem.toml``,
     the figures (``plots``, 1-D and 2-D states), ``metadata.json`` (``meta_first``, the
@@ -319,6 +313,7 @@ def write_result_folder(
     :func:`save_result` and by :func:`kdrc.control.additive_store.save_additive_result`.
     """
     t0 = time.perf_counter() if started is None else started
+    tr: Transitions = result.transitions
     tagged = {} if kind is None else {"kind": kind}
     staging = Staging(directory, force)
     final = staging.final

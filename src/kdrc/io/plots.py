@@ -157,12 +157,6 @@ def _value_label(problem) -> str:
     )
 
 
-def _transitions(result):
-    """The transitions of a result: a DPResult's embedding's, an AdditiveResult's model's."""
-    tr = getattr(result, "transitions", None)
-    return tr if tr is not None else result.cme.transitions_
-
-
 def _check_points(result) -> int:
     P = np.asarray(result.points)
     if P.size == 0:
@@ -220,7 +214,7 @@ def plot_values(
     if not 0 <= stage <= N:
         raise InputError(f"stage must be in 0..{N}, got {stage}")
     ax = _axes(ax)
-    tr = _transitions(result)
+    tr = result.transitions
     P = np.asarray(result.points)
     if d == 1:
         if shade:
@@ -254,7 +248,7 @@ def plot_values(
 
 
 def _action_labels(result) -> list[str]:
-    names = _transitions(result).action_names
+    names = result.transitions.action_names
     out = []
     for a in result.problem.action_array:
         if len(a) == 1:
@@ -285,7 +279,7 @@ def plot_policy(result, ax=None, *, radius: float | None = None, stage: int = 0,
     colors = [f"C{j % 10}" for j in range(M)]
     cmap = ListedColormap(colors)
     norm = BoundaryNorm(np.arange(M + 1) - 0.5, M)
-    tr = _transitions(result)
+    tr = result.transitions
     P = np.asarray(result.points)
     if d == 1:
         x = P[:, 0]
