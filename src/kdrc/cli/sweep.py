@@ -244,17 +244,13 @@ def sweep(
     """
     from kdrc.config import load_config
     from kdrc.core.errors import InputError
-    from kdrc.experiments.sweep import plan_sweep
+    from kdrc.experiments.sweep import check_sweepable, plan_sweep
     from kdrc.io.folders import check_output_dir
 
     with _errors():
         sched = _scheduler(scheduler)
         cfg = load_config(problem)
-        if cfg.embedding.additive:  # (plan_sweep refuses it too; before the options are read)
-            raise InputError(
-                f"{problem}: kdrc sweep varies the embedding's λ and γ and the ambiguity radii; "
-                "embedding.noise = 'additive' has none of them: solve it with kdrc solve"
-            )
+        check_sweepable(cfg)  # (plan_sweep checks it too; here before the options are read)
         check_output_dir(out, force)
         rad = _floats(radii, "--radii")
         regs = _regularizations(regularization, cfg.embedding.regularization)

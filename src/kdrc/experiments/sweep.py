@@ -36,7 +36,7 @@ from kdrc.core.errors import InputError, KdrcError
 from kdrc.core.provenance import run_metadata
 from kdrc.experiments.tcl import Progress, _Steps
 
-__all__ = ["SWEEP_COLUMNS", "SWEEP_FILES", "SweepPlan", "SweepRun", "plan_sweep"]
+__all__ = ["SWEEP_COLUMNS", "SWEEP_FILES", "SweepPlan", "SweepRun", "check_sweepable", "plan_sweep"]
 
 #: Files a sweep writes into its folder.
 SWEEP_FILES = ("sweep.csv", "sweep.npz", "metadata.json")
@@ -405,6 +405,23 @@ class SweepPlan:
         )
 
 
+def check_sweepable(config) -> None:
+    """Refuse a config a sweep cannot vary: ``embedding.noise = "additive"`` (its model has
+    no λ, γ or radii; it chooses its own).
+
+    Raises
+    ------
+    InputError
+        Naming the file and what to do instead.
+    """
+    if config.embedding.additive:
+        raise InputError(
+            f"{config.source or 'config'}: a sweep varies the embedding's λ and γ and the "
+            "ambiguity radii; embedding.noise = 'additive' has none of them (its model chooses "
+            "its own): solve it with kdrc solve"
+        )
+
+
 def plan_sweep(
     config: Any,
     *,
@@ -468,12 +485,7 @@ def plan_sweep(
     from kdrc.validation import exact_solver
 
     start = time.perf_counter()
-    if config.embedding.additive:
-        raise InputError(
-            f"{config.source or 'config'}: a sweep varies the embedding's λ and γ and the "
-            "ambiguity radii; embedding.noise = 'additive' has none of them (its model chooses "
-            "its own): solve it with kdrc solve"
-        )
+    check_sweepable(config)
     rad = None if radii is None else tuple(float(r) for r in radii)
     amb = _sweep_ambiguity(config, rad)
     regs = list(regularizations) if regularizations else [config.embedding.regularization]
