@@ -118,14 +118,7 @@ def solve_config(
         raise InputError("solve_config: model= is the additive-noise model's (noise = 'additive')")
     checked = cme is None
     if cme is not None:
-        try:
-            check_is_fitted(cme)
-        except NotFittedError as exc:
-            raise NotFittedError(f"solve_config: the given embedding: {exc}") from None
-        if cme.transitions_.m != tr.m or not np.array_equal(
-            cme.transitions_.next_states, tr.next_states
-        ):
-            raise InputError("solve_config: the given embedding was fitted to other transitions")
+        _check_given(cme, tr, "embedding")
     else:
         cme = config.build_embedding(tr)
         _check_resources(
@@ -147,6 +140,17 @@ def solve_config(
         result = solve(problem, cme, ambiguity, points=points, progress=cb)
     result.metadata["config"] = config_to_dict(resolve_config(config, result))
     return result
+
+
+def _check_given(estimator, tr: Transitions, what: str, attributes=None) -> None:
+    """An estimator passed to :func:`solve_config` is fitted, and to these transitions."""
+    try:
+        check_is_fitted(estimator, attributes)
+    except NotFittedError as exc:
+        raise NotFittedError(f"solve_config: the given {what}: {exc}") from None
+    fitted = estimator.transitions_
+    if fitted.m != tr.m or not np.array_equal(fitted.next_states, tr.next_states):
+        raise InputError(f"solve_config: the given {what} was fitted to other transitions")
 
 
 def _prefixed(exc: KdrcError, where: str) -> KdrcError:
@@ -193,13 +197,7 @@ def _solve_additive(config: Config, tr: Transitions, problem, ambiguity, points,
         if progress is not None:
             progress("fit", 1, 1)
     else:
-        try:
-            check_is_fitted(model, "fits_")
-        except NotFittedError as exc:
-            raise NotFittedError(f"solve_config: the given model: {exc}") from None
-        mt = model.transitions_
-        if mt.m != tr.m or not np.array_equal(mt.next_states, tr.next_states):
-            raise InputError("solve_config: the given model was fitted to other transitions")
+        _check_given(model, tr, "model", "fits_")
     if progress is not None:
         progress("solve", 0, 1)
     lower = upper = None
